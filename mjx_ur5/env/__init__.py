@@ -1,0 +1,9 @@
+"""The UR5 reach environment on MJX: config, environment, targets, batching wrapper."""
+
+from mjx_ur5.env.config import EnvConfig
+from mjx_ur5.env.reach import OBS_SIZE, OBS_SLICES, REWARD_TERMS, UR5Reach, load_model, make_env
+from mjx_ur5.env.targets import held_out_episodes, target_set_keys
+from mjx_ur5.env.wrappers import AutoResetVmap
+
+__all__ = ["AutoResetVmap", "EnvConfig", "OBS_SIZE", "OBS_SLICES", "REWARD_TERMS", "UR5Reach",
+           "held_out_episodes", "load_model", "make_env", "target_set_keys"]

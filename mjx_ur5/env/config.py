@@ -1,0 +1,139 @@
+"""The reach environment's configuration: every constant of the task in one frozen dataclass."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from pathlib import Path
+
+SCENE_DIR = Path(__file__).resolve().parents[2] / "scenes"
+ARM_JOINTS = ("shoulder_pan", "shoulder_lift", "elbow", "wrist_1", "wrist_2", "wrist_3")
+ACTION_MODES = ("absolute", "delta")
+
+
+@dataclasses.dataclass(frozen=True)
+class EnvConfig:
+    """Constants of the UR5 reach task (Liu et al. 2021, sections 2.1-2.2).
+
+    The paper gives the structure of the reward but no constants; the defaults below are ours
+    and are documented in the README. Lengths in metres, angles in radians, times in seconds.
+    """
+
+    scene: str = "reach.xml"
+    """MJCF file of the task scene, relative to scenes/ or absolute."""
+
+    actuated_joints: tuple[str, ...] = ("shoulder_pan", "shoulder_lift", "elbow", "wrist_1")
+    """Joints driven by the policy, in action order (the paper's four)."""
+    allowable_low: tuple[float, ...] = (-math.pi, -math.pi, 0.0, -math.pi)
+    """Lower end of each actuated joint's allowable range."""
+    allowable_high: tuple[float, ...] = (math.pi, 0.0, 2.8, math.pi / 2)
+    """Upper end of each actuated joint's allowable range."""
+    held_joints: tuple[str, ...] = ("wrist_2", "wrist_3")
+    """Joints the position servos hold still at ``held_positions``."""
+    held_positions: tuple[float, ...] = (-math.pi / 2, 0.0)
+    """Angles of the held joints (wrist 2 at -pi/2 lets wrist 1 point the tool down)."""
+    home: tuple[float, ...] = (0.0, -math.pi / 2, math.pi / 2, -math.pi / 2)
+    """Centre of the start distribution of the actuated joints (tool pointing down)."""
+    start_noise: float = 0.3
+    """Half-width of the uniform noise added to ``home`` at every reset."""
+
+    action_mode: str = "absolute"
+    """'absolute': action in [-1, 1] maps onto each joint's allowable range (the paper's reading);
+    'delta': action scales a bounded increment of the joint target."""
+    max_joint_speed: float = math.pi
+    """Rate limit of the joint targets, rad/s (UR5: 180 deg/s). In 'delta' mode an action of
+    +-1 moves the target by this speed times ``control_dt``."""
+
+    control_dt: float = 0.01
+    """Time between two actions, the paper's time between d_p and d_c."""
+    physics_substeps: int = 5
+    """MuJoCo steps per control step; the physics timestep is control_dt / physics_substeps."""
+    episode_length: int = 200
+    """Control steps before truncation (T in Algorithm 1)."""
+
+    arrive_threshold: float = 0.02
+    """r_ah: success when the end effector is closer than this to the target."""
+    arrive_reward: float = 1.0
+    """r_ap: reward on arrival (eq. 4); the episode terminates there."""
+    orientation_threshold: float = 0.1
+    """o_th: bound on |o_e - o_d|, the norm between the tool axis and straight down (eq. 3)."""
+    orientation_reward: float = 0.001
+    """r_op: reward for each step with the tool within ``orientation_threshold`` of down."""
+    smoothness_threshold: float = 0.01
+    """r_th: bound on |r_d|, the end-effector travel towards the goal in one step (eq. 5)."""
+    smoothness_penalty: float = 0.005
+    """r_j: penalty for each step whose |r_d| exceeds ``smoothness_threshold``."""
+
+    target_radius: tuple[float, float] = (0.3, 0.75)
+    """Range of the target's horizontal distance from the base axis (area-uniform)."""
+    target_height: tuple[float, float] = (0.05, 0.4)
+    """Range of the target's height above the table top."""
+    target_azimuth: tuple[float, float] = (-math.pi, math.pi)
+    """Range of the target's azimuth about the base axis; the default covers both half planes."""
+    min_start_distance: float = 0.1
+    """Targets closer than this to the start pose's end effector are redrawn."""
+
+    def __post_init__(self) -> None:
+        validate(self)
+
+    def replace(self, **overrides) -> EnvConfig:
+        """A copy with ``overrides`` applied (validated)."""
+        return dataclasses.replace(self, **overrides)
+
+
+def validate(cfg: EnvConfig) -> None:
+    """Raise ValueError naming the first setting of ``cfg`` that cannot work."""
+    n = len(cfg.actuated_joints)
+    for name in (*cfg.actuated_joints, *cfg.held_joints):
+        if name not in ARM_JOINTS:
+            raise ValueError(f"unknown joint {name!r}: the UR5's joints are {', '.join(ARM_JOINTS)}")
+    if set(cfg.actuated_joints) & set(cfg.held_joints):
+        raise ValueError("a joint cannot be both actuated and held")
+    if n == 0:
+        raise ValueError("actuated_joints is empty: name at least one joint to drive")
+    for field in ("allowable_low", "allowable_high", "home"):
+        if len(getattr(cfg, field)) != n:
+            raise ValueError(f"{field} has {len(getattr(cfg, field))} values, expected {n} "
+                             f"(one per actuated joint)")
+    if len(cfg.held_positions) != len(cfg.held_joints):
+        raise ValueError("held_positions needs one value per held joint")
+    for name, lo, hi, h in zip(cfg.actuated_joints, cfg.allowable_low, cfg.allowable_high,
+                               cfg.home):
+        if not lo < hi:
+            raise ValueError(f"allowable range of {name} is empty: low {lo} >= high {hi}")
+        if not lo <= h <= hi:
+            raise ValueError(f"home angle {h} of {name} lies outside its range [{lo}, {hi}]")
+    if cfg.action_mode not in ACTION_MODES:
+        raise ValueError(f"action_mode must be one of {ACTION_MODES}, got {cfg.action_mode!r}")
+    positive = ("control_dt", "max_joint_speed", "arrive_threshold", "orientation_threshold",
+                "smoothness_threshold")
+    for field in positive:
+        if not getattr(cfg, field) > 0:
+            raise ValueError(f"{field} must be > 0, got {getattr(cfg, field)}")
+    non_negative = ("start_noise", "arrive_reward", "orientation_reward", "smoothness_penalty",
+                    "min_start_distance")
+    for field in non_negative:
+        if getattr(cfg, field) < 0:
+            raise ValueError(f"{field} must be >= 0, got {getattr(cfg, field)}")
+    for field in ("physics_substeps", "episode_length"):
+        value = getattr(cfg, field)
+        if not isinstance(value, int) or value < 1:
+            raise ValueError(f"{field} must be a positive integer, got {value!r}")
+    for field in ("target_radius", "target_height", "target_azimuth"):
+        lo, hi = getattr(cfg, field)
+        if not lo < hi:
+            raise ValueError(f"workspace {field} = ({lo}, {hi}) is empty: need low < high")
+    if cfg.target_radius[0] <= 0:
+        raise ValueError("target_radius must be positive")
+    if cfg.target_azimuth[1] - cfg.target_azimuth[0] > 2 * math.pi + 1e-9:
+        raise ValueError("target_azimuth spans more than a full turn")
+
+
+def scene_path(cfg: EnvConfig) -> Path:
+    """Absolute path of the scene file of ``cfg``; ValueError if it does not exist."""
+    path = Path(cfg.scene)
+    if not path.is_absolute():
+        path = SCENE_DIR / path
+    if not path.is_file():
+        raise ValueError(f"scene file {path} not found (scenes live in {SCENE_DIR})")
+    return path

@@ -1,0 +1,250 @@
+"""The UR5 reach environment of Liu et al. (2021) on MuJoCo MJX, with Brax's interface.
+
+One environment is pure functions of (model, data); batches come from ``jax.vmap`` (see
+``wrappers.py``). Observation (17 values, section 2.2), in this order:
+
+  [0:4]   actuated joint angles q (shoulder pan, shoulder lift, elbow, wrist 1), rad
+  [4:7]   elbow joint position (site ``elbow``), m
+  [7:10]  wrist-2 joint position (site ``wrist_2``), m
+  [10:13] goal - elbow, m
+  [13:16] goal - wrist 2, m
+  [16]    |goal - end effector| (d_c), m
+
+Reward r = r_d + r_o + r_a + r_k (eqs. 1-5), each term in ``state.metrics``.
+Joint angles stay inside the allowable ranges by construction: the servo targets are kept in
+range and rate-limited, and after each control step an angle that the servo carried past a
+bound is put back on it with its outward velocity removed (an ideal hard stop). How often that
+stop acts is counted in ``metrics['limit_stops']``.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+from brax.envs.base import Env, State
+from mujoco import mjx
+
+from mjx_ur5.env import targets
+from mjx_ur5.env.config import EnvConfig, scene_path
+
+OBS_SIZE = 17
+OBS_SLICES = {
+    "joint_angles": slice(0, 4),
+    "elbow_position": slice(4, 7),
+    "wrist_2_position": slice(7, 10),
+    "elbow_to_goal": slice(10, 13),
+    "wrist_2_to_goal": slice(13, 16),
+    "goal_distance": slice(16, 17),
+}
+REWARD_TERMS = ("distance_reward", "orientation_reward", "arrive_reward", "smoothness_reward")
+DOWN = np.array([0.0, 0.0, -1.0])
+
+
+def load_model(cfg: EnvConfig) -> mujoco.MjModel:
+    """The C MuJoCo model of the task as the environment simulates it.
+
+    The physics timestep is ``control_dt / physics_substeps``, and contacts are disabled:
+    the reach task has no obstacles, the paper's reward has no collision term, and contact
+    detection would dominate MJX's cost. (The scene keeps its collision geometry for the
+    planning baseline and for evaluation, which check it with C MuJoCo.)
+    """
+    model = mujoco.MjModel.from_xml_path(str(scene_path(cfg)))
+    model.opt.timestep = cfg.control_dt / cfg.physics_substeps
+    model.opt.disableflags |= mujoco.mjtDisableBit.mjDSBL_CONTACT
+    # MJX rejects geom pairs it cannot collide (cylinder-box) even with contacts disabled.
+    model.geom_contype[:] = 0
+    model.geom_conaffinity[:] = 0
+    return model
+
+
+class UR5Reach(Env):
+    """Reach a random target with the UR5's end effector, pointing down (Brax ``Env``)."""
+
+    def __init__(self, cfg: EnvConfig | None = None):
+        self.cfg = cfg = cfg or EnvConfig()
+        self.mj_model = load_model(cfg)
+        self.mjx_model = mjx.put_model(self.mj_model)
+        m = self.mj_model
+
+        def joint_id(name):
+            return mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, name)
+
+        def actuator_of(name):
+            ids = [i for i in range(m.nu) if m.actuator_trnid[i, 0] == joint_id(name)]
+            if not ids:
+                raise ValueError(f"joint {name!r} has no actuator in {cfg.scene}")
+            return ids[0]
+
+        arm = ("shoulder_pan", "shoulder_lift", "elbow", "wrist_1", "wrist_2", "wrist_3")
+        self.arm_qpos_index = np.array([m.jnt_qposadr[joint_id(n)] for n in arm])
+        self._q_index = np.array([m.jnt_qposadr[joint_id(n)] for n in cfg.actuated_joints])
+        self._v_index = np.array([m.jnt_dofadr[joint_id(n)] for n in cfg.actuated_joints])
+        self._held_q_index = np.array([m.jnt_qposadr[joint_id(n)] for n in cfg.held_joints],
+                                      dtype=int)
+        self._ctrl_index = np.array([actuator_of(n) for n in cfg.actuated_joints])
+        self._held_ctrl_index = np.array([actuator_of(n) for n in cfg.held_joints], dtype=int)
+        site = lambda n: mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SITE, n)  # noqa: E731
+        self._elbow, self._wrist_2, self._ee = site("elbow"), site("wrist_2"), site("end_effector")
+        self._low = jnp.asarray(cfg.allowable_low, dtype=jnp.float32)
+        self._high = jnp.asarray(cfg.allowable_high, dtype=jnp.float32)
+        self._held = jnp.asarray(cfg.held_positions, dtype=jnp.float32)
+        self._max_step = cfg.max_joint_speed * cfg.control_dt
+        self._data0 = mjx.make_data(self.mjx_model)
+
+    # --- Brax Env interface -------------------------------------------------------------
+    @property
+    def observation_size(self) -> int:
+        return OBS_SIZE
+
+    @property
+    def action_size(self) -> int:
+        return len(self.cfg.actuated_joints)
+
+    @property
+    def backend(self) -> str:
+        return "mjx"
+
+    def reset(self, rng: jax.Array) -> State:
+        """A fresh episode: start angles and target drawn from ``rng`` (a PRNGKey)."""
+        k_start, k_target, k_next = jax.random.split(rng, 3)
+        q = targets.sample_start(k_start, self.cfg)
+        qpos = self._data0.qpos.at[self._q_index].set(q).at[self._held_q_index].set(self._held)
+        data = self._data0.replace(qpos=qpos, ctrl=self._ctrl(self._data0.ctrl, q))
+        data = mjx.kinematics(self.mjx_model, data)
+        target = targets.sample_target(k_target, self.cfg, data.site_xpos[self._ee])
+        data = data.replace(mocap_pos=data.mocap_pos.at[0].set(target))
+        distance = self._distance(data)
+        zero = jnp.zeros(())
+        metrics = {name: zero for name in REWARD_TERMS}
+        metrics.update(distance=distance, orientation_error=self._orientation_error(data),
+                       success=zero, limit_stops=zero)
+        info = {
+            "rng": k_next,          # (2,) key of the next automatic reset
+            "step": jnp.zeros((), jnp.int32),
+            "joint_target": q,      # (n_actuated,) rate-limited servo targets
+            "distance": distance,   # d_c of this state, the next step's d_p
+            "truncation": zero,     # 1.0 when the episode ended on the time limit
+            "terminated": zero,     # 1.0 when the episode ended by arrival
+        }
+        return State(data, self._obs(data), zero, zero, metrics, info)
+
+    def step(self, state: State, action: jax.Array) -> State:
+        """One control step of ``control_dt``: servo targets from ``action``, then physics."""
+        if action.shape != (self.action_size,):
+            raise ValueError(f"action must have shape ({self.action_size},) per environment, "
+                             f"got {action.shape}; vmap the env for batches")
+        cfg = self.cfg
+        action = jnp.clip(action, -1.0, 1.0)
+        joint_target = state.info["joint_target"]
+        if cfg.action_mode == "absolute":
+            goal = self._low + (action + 1.0) * 0.5 * (self._high - self._low)
+        else:
+            goal = jnp.clip(joint_target + action * self._max_step, self._low, self._high)
+        # Both ends lie in the (convex) allowable box, so the rate-limited target does too.
+        joint_target = joint_target + jnp.clip(goal - joint_target, -self._max_step,
+                                               self._max_step)
+        data = state.pipeline_state.replace(ctrl=self._ctrl(state.pipeline_state.ctrl,
+                                                            joint_target))
+        data = jax.lax.fori_loop(0, cfg.physics_substeps,
+                                 lambda _, d: mjx.step(self.mjx_model, d), data)
+        data, stops = self._hard_stop(data)
+        data = mjx.kinematics(self.mjx_model, data)
+
+        d_p = state.info["distance"]
+        d_c = self._distance(data)
+        orientation_error = self._orientation_error(data)
+        terms = self.reward_terms(d_p, d_c, orientation_error)
+        reward = sum(terms[name] for name in REWARD_TERMS)
+        step = state.info["step"] + 1
+        terminated = (d_c < cfg.arrive_threshold).astype(jnp.float32)
+        truncated = (1.0 - terminated) * (step >= cfg.episode_length)
+        metrics = dict(terms, distance=d_c, orientation_error=orientation_error,
+                       success=terminated, limit_stops=stops)
+        info = dict(state.info, step=step, joint_target=joint_target, distance=d_c,
+                    truncation=truncated, terminated=terminated)
+        done = jnp.maximum(terminated, truncated)
+        return state.replace(pipeline_state=data, obs=self._obs(data), reward=reward, done=done,
+                             metrics=metrics, info=info)
+
+    # --- reward, eqs. (1)-(5) -----------------------------------------------------------
+    def reward_terms(self, d_p: jax.Array, d_c: jax.Array,
+                     orientation_error: jax.Array) -> dict[str, jax.Array]:
+        """The four reward terms of eq. (1) from the previous and current goal distance.
+
+        r_d = d_p - d_c (eq. 2); r_o = r_op if |o_e - o_d| < o_th (eq. 3); r_a = r_ap if
+        |d_c| < r_ah (eq. 4); r_k = -r_j if |r_d| > r_th (eq. 5).
+        """
+        cfg = self.cfg
+        r_d = d_p - d_c
+        terms = {
+            "distance_reward": r_d,
+            "orientation_reward": jnp.where(orientation_error < cfg.orientation_threshold,
+                                            cfg.orientation_reward, 0.0),
+            "arrive_reward": jnp.where(d_c < cfg.arrive_threshold, cfg.arrive_reward, 0.0),
+            "smoothness_reward": jnp.where(jnp.abs(r_d) > cfg.smoothness_threshold,
+                                           -cfg.smoothness_penalty, 0.0),
+        }
+        # Strong float32 everywhere, so a state from reset() and one from step() share one
+        # jit signature (a weak-typed leaf would retrace the step once).
+        return {name: jnp.asarray(value, jnp.float32) for name, value in terms.items()}
+
+    # --- helpers in MJX's (model, data) form --------------------------------------------
+    def joint_angles(self, data: mjx.Data) -> jax.Array:
+        """Angles (n_actuated,) of the actuated joints."""
+        return data.qpos[self._q_index]
+
+    def end_effector(self, data: mjx.Data) -> jax.Array:
+        """Position (3,) of the suction tip."""
+        return data.site_xpos[self._ee]
+
+    def target(self, data: mjx.Data) -> jax.Array:
+        """Position (3,) of the target disc."""
+        return data.mocap_pos[0]
+
+    def _ctrl(self, ctrl: jax.Array, joint_target: jax.Array) -> jax.Array:
+        return ctrl.at[self._ctrl_index].set(joint_target).at[self._held_ctrl_index].set(
+            self._held)
+
+    def _distance(self, data: mjx.Data) -> jax.Array:
+        return jnp.linalg.norm(self.target(data) - self.end_effector(data))
+
+    def _orientation_error(self, data: mjx.Data) -> jax.Array:
+        """|o_e - o_d|: norm of the tool axis minus straight down (0 down, 2 up)."""
+        tool_axis = data.site_xmat[self._ee].reshape(3, 3)[:, 2]
+        return jnp.linalg.norm(tool_axis - DOWN)
+
+    def _hard_stop(self, data: mjx.Data) -> tuple[mjx.Data, jax.Array]:
+        q = data.qpos[self._q_index]
+        v = data.qvel[self._v_index]
+        below, above = q < self._low, q > self._high
+        v = jnp.where((below & (v < 0)) | (above & (v > 0)), 0.0, v)
+        q = jnp.clip(q, self._low, self._high)
+        data = data.replace(qpos=data.qpos.at[self._q_index].set(q),
+                            qvel=data.qvel.at[self._v_index].set(v))
+        return data, (below | above).sum().astype(jnp.float32)
+
+    def _obs(self, data: mjx.Data) -> jax.Array:
+        goal = self.target(data)
+        elbow = data.site_xpos[self._elbow]
+        wrist_2 = data.site_xpos[self._wrist_2]
+        return jnp.concatenate([
+            self.joint_angles(data), elbow, wrist_2, goal - elbow, goal - wrist_2,
+            self._distance(data)[None],
+        ])
+
+
+def make_env(cfg: EnvConfig | None = None, **overrides) -> UR5Reach:
+    """The reach environment with ``EnvConfig`` defaults, or ``cfg``, updated by ``overrides``.
+
+    Unknown override names raise ValueError listing the valid ones.
+    """
+    cfg = cfg or EnvConfig()
+    if overrides:
+        valid = {f.name for f in __import__("dataclasses").fields(EnvConfig)}
+        unknown = sorted(set(overrides) - valid)
+        if unknown:
+            raise ValueError(f"unknown env setting(s) {unknown}; valid: {sorted(valid)}")
+        cfg = cfg.replace(**overrides)
+    return UR5Reach(cfg)

@@ -1,0 +1,112 @@
+"""UR5 (CB3) kinematics from Universal Robots' published DH parameters, in numpy.
+
+This is the reference the MJCF in ``scenes/ur5.xml`` is tested against, and the forward model
+that target sampling and the planning baseline's inverse kinematics build on. Joint angles are
+UR's DH angles: q = (shoulder_pan, shoulder_lift, elbow, wrist_1, wrist_2, wrist_3).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+# Universal Robots' published DH parameters of the UR5 (CB3), metres and radians.
+DH_D = np.array([0.089159, 0.0, 0.0, 0.10915, 0.09465, 0.0823])
+DH_A = np.array([0.0, -0.425, -0.39225, 0.0, 0.0, 0.0])
+DH_ALPHA = np.array([np.pi / 2, 0.0, 0.0, np.pi / 2, -np.pi / 2, 0.0])
+
+# Length of the suction gripper from the flange to the suction tip (the end effector), metres.
+GRIPPER_LENGTH = 0.1
+
+JOINT_NAMES = ("shoulder_pan", "shoulder_lift", "elbow", "wrist_1", "wrist_2", "wrist_3")
+
+
+def dh_transform(theta: float, d: float, a: float, alpha: float) -> np.ndarray:
+    """Standard DH link transform Rz(theta) Tz(d) Tx(a) Rx(alpha), a (4, 4) matrix."""
+    ct, st = np.cos(theta), np.sin(theta)
+    ca, sa = np.cos(alpha), np.sin(alpha)
+    return np.array(
+        [
+            [ct, -st * ca, st * sa, a * ct],
+            [st, ct * ca, -ct * sa, a * st],
+            [0.0, sa, ca, d],
+            [0.0, 0.0, 0.0, 1.0],
+        ]
+    )
+
+
+def dh_frames(q: np.ndarray) -> list[np.ndarray]:
+    """World poses of DH frames 0..6 for joint angles ``q`` (6,): a list of seven (4, 4)."""
+    q = np.asarray(q, dtype=np.float64)
+    if q.shape != (6,):
+        raise ValueError(f"q must have shape (6,), got {q.shape}")
+    frames = [np.eye(4)]
+    for i in range(6):
+        frames.append(frames[-1] @ dh_transform(q[i], DH_D[i], DH_A[i], DH_ALPHA[i]))
+    return frames
+
+
+def forward_kinematics(q: np.ndarray, tool_length: float = GRIPPER_LENGTH) -> np.ndarray:
+    """Pose (4, 4) of the end effector: the flange frame moved ``tool_length`` along its z."""
+    tool = np.eye(4)
+    tool[2, 3] = tool_length
+    return dh_frames(q)[6] @ tool
+
+
+def elbow_position(q: np.ndarray) -> np.ndarray:
+    """Elbow joint position (3,): origin of DH frame 2, on the elbow axis."""
+    return dh_frames(q)[2][:3, 3]
+
+
+def wrist_2_position(q: np.ndarray) -> np.ndarray:
+    """Wrist-2 joint position (3,): origin of DH frame 4, on the wrist-2 axis."""
+    return dh_frames(q)[4][:3, 3]
+
+
+def reach_down_ik(
+    position: np.ndarray, tool_length: float = GRIPPER_LENGTH, wrist_2: float = -np.pi / 2
+) -> np.ndarray:
+    """Closed-form IK for the paper's 4-joint task: end effector at ``position``, pointing down.
+
+    With wrist 2 held at -pi/2 and wrist 3 at 0, the tool points straight down exactly when
+    wrist_1 = -pi/2 - shoulder_lift - elbow, and the end effector then sits at a fixed lateral
+    offset d4 from the arm's vertical plane. That leaves a planar two-link problem.
+
+    Args:
+      position: (3,) target of the end effector in the base frame, metres.
+    Returns:
+      (k, 6) joint solutions (k <= 4: two pan branches x elbow up/down), each wrapped into
+      (-pi, pi] except wrist_1, which follows from the others. Empty (0, 6) if unreachable.
+    """
+    if wrist_2 != -np.pi / 2:
+        raise ValueError("reach_down_ik assumes wrist_2 = -pi/2")
+    px, py, pz = np.asarray(position, dtype=np.float64)
+    rho2 = px * px + py * py
+    d4 = DH_D[3]
+    if rho2 < d4 * d4:
+        return np.zeros((0, 6))
+    solutions = []
+    base_angle = np.arctan2(py, px)
+    l2, l3 = -DH_A[1], -DH_A[2]
+    for sign in (1.0, -1.0):
+        forward = sign * np.sqrt(rho2 - d4 * d4)
+        # In the pan frame the end effector is at (x, -d4); pick q1 to rotate it onto p.
+        q1 = base_angle - np.arctan2(-d4, forward)
+        # Wrist-1 joint (DH frame 3 origin) in the arm plane, relative to the shoulder.
+        x3 = forward + DH_D[4]
+        z3 = pz + DH_D[5] + tool_length - DH_D[0]
+        # DH a2, a3 are negative: the arm points along -x of the pan frame at q2 = q3 = 0.
+        u, v = -x3, z3
+        c3 = (u * u + v * v - l2 * l2 - l3 * l3) / (2 * l2 * l3)
+        if abs(c3) > 1.0:
+            continue
+        for s3 in (np.sqrt(1 - c3 * c3), -np.sqrt(1 - c3 * c3)):
+            phi3 = np.arctan2(s3, c3)
+            phi2 = np.arctan2(v, u) - np.arctan2(l3 * s3, l2 + l3 * c3)
+            # Map from the positive-length planar angles back to UR's DH angles.
+            q2, q3 = -phi2, -phi3
+            q4 = -np.pi / 2 - q2 - q3
+            q = np.array([q1, q2, q3, q4, wrist_2, 0.0])
+            q[:3] = (q[:3] + np.pi) % (2 * np.pi) - np.pi
+            q[3] = -np.pi / 2 - q[1] - q[2]
+            solutions.append(q)
+    return np.array(solutions).reshape(-1, 6)
