@@ -86,7 +86,8 @@ def validate(cfg: EnvConfig) -> None:
     n = len(cfg.actuated_joints)
     for name in (*cfg.actuated_joints, *cfg.held_joints):
         if name not in ARM_JOINTS:
-            raise ValueError(f"unknown joint {name!r}: the UR5's joints are {', '.join(ARM_JOINTS)}")
+            raise ValueError(f"unknown joint {name!r}: the UR5's joints are "
+                             f"{', '.join(ARM_JOINTS)}")
     if set(cfg.actuated_joints) & set(cfg.held_joints):
         raise ValueError("a joint cannot be both actuated and held")
     if n == 0:

@@ -18,7 +18,8 @@ from mjx_ur5.env.config import EnvConfig
 _CANDIDATES = 8
 
 
-def sample_workspace_points(key: jax.Array, cfg: EnvConfig, shape: tuple[int, ...] = ()) -> jax.Array:
+def sample_workspace_points(key: jax.Array, cfg: EnvConfig,
+                            shape: tuple[int, ...] = ()) -> jax.Array:
     """Uniform points of the target workspace, shape ``shape + (3,)``."""
     k_r, k_a, k_z = jax.random.split(key, 3)
     r_lo, r_hi = cfg.target_radius

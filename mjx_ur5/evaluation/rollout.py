@@ -1,0 +1,74 @@
+"""Batched deterministic rollouts of a policy on fixed episodes (held-out target sets).
+
+Each episode runs until it terminates (arrival) or truncates (time limit); after that its state
+is frozen, so per-step records past the end repeat the last state and ``alive`` is 0 there.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import flax.struct
+import jax
+import jax.numpy as jnp
+
+from mjx_ur5.env.reach import UR5Reach
+
+
+@flax.struct.dataclass
+class Trajectory:
+    """Per-step records of a batch of episodes; T = episode_length, B = episodes."""
+
+    joint_angles: jnp.ndarray       # (T + 1, B, n_actuated) executed angles, start included
+    end_effector: jnp.ndarray       # (T + 1, B, 3) end-effector positions, start included
+    distance: jnp.ndarray           # (T + 1, B) end-effector-to-target distance
+    orientation_error: jnp.ndarray  # (T + 1, B) |o_e - o_d|
+    reward: jnp.ndarray             # (T, B) reward of each step (0 once ended)
+    alive: jnp.ndarray              # (T, B) 1 while the episode was still running at step t
+    success: jnp.ndarray            # (B,) 1 if the episode arrived
+    steps: jnp.ndarray              # (B,) control steps taken (arrival step, or T)
+    limit_stops: jnp.ndarray        # (B,) hard-stop activations over the episode
+    target: jnp.ndarray             # (B, 3)
+
+
+def rollout(env: UR5Reach, policy: Callable[[jnp.ndarray], jnp.ndarray],
+            keys: jax.Array) -> Trajectory:
+    """Run ``policy`` (obs (B, 17) -> actions (B, n)) from ``env.reset(keys[i])`` for each i."""
+    state0 = jax.vmap(env.reset)(keys)
+    batch = keys.shape[0]
+
+    def record(state):
+        data = state.pipeline_state
+        return (jax.vmap(env.joint_angles)(data), jax.vmap(env.end_effector)(data),
+                state.metrics["distance"], state.metrics["orientation_error"])
+
+    def body(carry, _):
+        state, alive = carry
+        new = jax.vmap(env.step)(state, policy(state.obs))
+        keep = alive.astype(bool)
+        state = jax.tree.map(
+            lambda n, o: jnp.where(keep.reshape(keep.shape + (1,) * (o.ndim - 1)), n, o),
+            new, state)
+        reward = jnp.where(keep, new.reward, 0.0)
+        stops = jnp.where(keep, new.metrics["limit_stops"], 0.0)
+        out = (*record(state), reward, alive, stops, new.metrics["success"] * alive)
+        alive = alive * (1.0 - new.done)
+        return (state, alive), out
+
+    (_, _), (q, ee, dist, orient, reward, alive, stops, arrived) = jax.lax.scan(
+        body, (state0, jnp.ones(batch)), None, length=env.cfg.episode_length)
+    q0, ee0, d0, o0 = record(state0)
+    cat = lambda first, rest: jnp.concatenate([first[None], rest], axis=0)  # noqa: E731
+    return Trajectory(
+        joint_angles=cat(q0, q), end_effector=cat(ee0, ee), distance=cat(d0, dist),
+        orientation_error=cat(o0, orient), reward=reward, alive=alive,
+        success=arrived.max(0), steps=alive.sum(0), limit_stops=stops.sum(0),
+        target=state0.pipeline_state.mocap_pos[:, 0])
+
+
+def summarize(traj: Trajectory) -> dict[str, jnp.ndarray]:
+    """Scalar summary used during training: success rate, final distance, episode return."""
+    final = jnp.take_along_axis(traj.distance, traj.steps[None].astype(jnp.int32), axis=0)[0]
+    return {"success_rate": traj.success.mean(), "final_distance": final.mean(),
+            "return": traj.reward.sum(0).mean(), "steps": traj.steps.mean(),
+            "limit_stops": traj.limit_stops.sum()}

@@ -1,0 +1,233 @@
+"""DDPG (the paper's Algorithm 1) and TD3 sharing one pure, jit-able update step.
+
+DDPG is the special case of TD3 with one critic, no target-policy smoothing and a policy delay
+of 1. With ``n`` critics Q_1..Q_n, target networks phi', Q'_i:
+
+  a'  = clip(phi'(s') + clip(eps, -c, c), -1, 1),  eps ~ N(0, sigma_target)   (TD3 smoothing)
+  y   = r + gamma * discount * min_i Q'_i(s', a')                           (Algorithm 1, l.10)
+  L   = 1/2 * mean_j sum_i (y_j - Q_i(s_j, a_j))^2                          (l.12)
+  J   = mean_j Q_1(s_j, phi(s_j))  ascended every ``policy_delay`` updates    (l.14)
+  eta' <- tau eta + (1 - tau) eta',  xi' <- tau xi + (1 - tau) xi'          (l.16-17)
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import flax.struct
+import jax
+import jax.numpy as jnp
+import optax
+
+from mjx_ur5.learner.networks import Actor, Critic
+from mjx_ur5.learner.normalizer import Normalizer
+from mjx_ur5.learner.replay import Transition
+
+ALGOS = ("ddpg", "td3")
+
+
+@dataclasses.dataclass(frozen=True)
+class LearnerConfig:
+    """Hyper-parameters of the learner (defaults: TD3 of Fujimoto et al. 2018 where it applies)."""
+
+    algo: str = "td3"
+    """'ddpg' (Algorithm 1 of the paper) or 'td3' (twin critics, smoothing, delayed actor)."""
+    actor_hidden: tuple[int, ...] = (256, 256, 256)
+    """Widths of the actor's dense ReLU layers (the paper's Fig. 2 has three)."""
+    critic_hidden: tuple[int, ...] = (256, 256, 256)
+    """Widths of each critic's dense ReLU layers."""
+    actor_lr: float = 3e-4
+    """Adam learning rate of the actor."""
+    critic_lr: float = 3e-4
+    """Adam learning rate of the critic(s)."""
+    gamma: float = 0.99
+    """Discount factor."""
+    tau: float = 0.005
+    """Polyak rate of the target networks."""
+    target_noise: float = 0.2
+    """TD3 target-policy smoothing noise std (ignored by DDPG)."""
+    target_noise_clip: float = 0.5
+    """TD3 clip of the smoothing noise (ignored by DDPG)."""
+    policy_delay: int = 2
+    """TD3: critic updates per actor and target update (DDPG always uses 1)."""
+    max_grad_norm: float = 0.0
+    """Global gradient-norm clip; 0 disables it."""
+
+    def __post_init__(self) -> None:
+        if self.algo not in ALGOS:
+            raise ValueError(f"algo must be one of {ALGOS}, got {self.algo!r}")
+        for name in ("actor_lr", "critic_lr", "tau"):
+            if not getattr(self, name) > 0:
+                raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")
+        if not 0.0 <= self.gamma < 1.0:
+            raise ValueError(f"gamma must lie in [0, 1), got {self.gamma}")
+        if self.tau > 1.0:
+            raise ValueError(f"tau must be <= 1, got {self.tau}")
+        if self.policy_delay < 1:
+            raise ValueError(f"policy_delay must be >= 1, got {self.policy_delay}")
+        if min(self.actor_hidden + self.critic_hidden, default=1) < 1:
+            raise ValueError("network widths must be positive")
+        if self.target_noise < 0 or self.target_noise_clip < 0 or self.max_grad_norm < 0:
+            raise ValueError("target_noise, target_noise_clip and max_grad_norm must be >= 0")
+
+    @property
+    def num_critics(self) -> int:
+        return 2 if self.algo == "td3" else 1
+
+    @property
+    def effective_policy_delay(self) -> int:
+        return self.policy_delay if self.algo == "td3" else 1
+
+    @property
+    def smoothing(self) -> bool:
+        return self.algo == "td3"
+
+
+@flax.struct.dataclass
+class LearnerState:
+    """Parameters, targets and optimiser states; critic leaves are stacked (num_critics, ...)."""
+
+    actor_params: dict
+    critic_params: dict
+    target_actor_params: dict
+    target_critic_params: dict
+    actor_opt_state: optax.OptState
+    critic_opt_state: optax.OptState
+    updates: jnp.ndarray  # () int32, critic updates done so far
+
+
+def _networks(cfg: LearnerConfig, action_size: int) -> tuple[Actor, Critic]:
+    return Actor(action_size, tuple(cfg.actor_hidden)), Critic(tuple(cfg.critic_hidden))
+
+
+def _optimizer(lr: float, max_grad_norm: float) -> optax.GradientTransformation:
+    adam = optax.adam(lr)
+    return optax.chain(optax.clip_by_global_norm(max_grad_norm), adam) if max_grad_norm else adam
+
+
+def init_learner(key: jax.Array, cfg: LearnerConfig, obs_size: int,
+                 action_size: int) -> LearnerState:
+    """Fresh networks (targets equal to the online networks) and optimiser states."""
+    actor, critic = _networks(cfg, action_size)
+    k_actor, k_critic = jax.random.split(key)
+    obs, act = jnp.zeros((1, obs_size)), jnp.zeros((1, action_size))
+    actor_params = actor.init(k_actor, obs)
+    critic_params = jax.vmap(lambda k: critic.init(k, obs, act))(
+        jax.random.split(k_critic, cfg.num_critics))
+    return LearnerState(
+        actor_params=actor_params,
+        critic_params=critic_params,
+        target_actor_params=actor_params,
+        target_critic_params=critic_params,
+        actor_opt_state=_optimizer(cfg.actor_lr, cfg.max_grad_norm).init(actor_params),
+        critic_opt_state=_optimizer(cfg.critic_lr, cfg.max_grad_norm).init(critic_params),
+        updates=jnp.zeros((), jnp.int32),
+    )
+
+
+def policy_action(cfg: LearnerConfig, actor_params: dict, obs: jnp.ndarray,
+                  action_size: int) -> jnp.ndarray:
+    """Deterministic action phi(s) in [-1, 1] for (already normalised) ``obs`` (..., obs)."""
+    actor, _ = _networks(cfg, action_size)
+    return actor.apply(actor_params, obs)
+
+
+def q_values(cfg: LearnerConfig, critic_params: dict, obs: jnp.ndarray,
+             action: jnp.ndarray) -> jnp.ndarray:
+    """Q_i(s, a) of every critic: (num_critics, batch)."""
+    _, critic = _networks(cfg, action.shape[-1])
+    return jax.vmap(lambda p: critic.apply(p, obs, action))(critic_params)
+
+
+def td_target(cfg: LearnerConfig, state: LearnerState, batch: Transition,
+              key: jax.Array) -> jnp.ndarray:
+    """y = r + gamma * discount * min_i Q'_i(s', a') with TD3 smoothing when enabled: (batch,)."""
+    action_size = batch.action.shape[-1]
+    next_action = policy_action(cfg, state.target_actor_params, batch.next_obs, action_size)
+    if cfg.smoothing:
+        noise = cfg.target_noise * jax.random.normal(key, next_action.shape)
+        noise = jnp.clip(noise, -cfg.target_noise_clip, cfg.target_noise_clip)
+        next_action = jnp.clip(next_action + noise, -1.0, 1.0)
+    next_q = q_values(cfg, state.target_critic_params, batch.next_obs, next_action).min(0)
+    return batch.reward + cfg.gamma * batch.discount * next_q
+
+
+def critic_loss(critic_params: dict, cfg: LearnerConfig, batch: Transition,
+                target: jnp.ndarray) -> tuple[jnp.ndarray, jnp.ndarray]:
+    """1/2 mean_j sum_i (y_j - Q_i(s_j, a_j))^2, and the Q values (num_critics, batch)."""
+    q = q_values(cfg, critic_params, batch.obs, batch.action)
+    return 0.5 * ((q - target[None]) ** 2).sum(0).mean(), q
+
+
+def actor_loss(actor_params: dict, cfg: LearnerConfig, critic_params: dict,
+               obs: jnp.ndarray, action_size: int) -> jnp.ndarray:
+    """-mean_j Q_1(s_j, phi(s_j)): descending it ascends J of Algorithm 1, line 14."""
+    action = policy_action(cfg, actor_params, obs, action_size)
+    first_critic = jax.tree.map(lambda leaf: leaf[:1], critic_params)
+    return -q_values(cfg, first_critic, obs, action)[0].mean()
+
+
+def polyak(target: dict, online: dict, tau: float) -> dict:
+    """tau * online + (1 - tau) * target, leaf by leaf."""
+    return jax.tree.map(lambda t, o: tau * o + (1.0 - tau) * t, target, online)
+
+
+def update(cfg: LearnerConfig, state: LearnerState, batch: Transition, normalizer: Normalizer,
+           key: jax.Array) -> tuple[LearnerState, dict[str, jnp.ndarray]]:
+    """One gradient update: critics always; actor and targets every ``policy_delay`` updates.
+
+    ``batch`` holds raw observations; they are normalised here with ``normalizer``.
+    Returns the new state and scalar diagnostics (losses, mean Q, whether the actor moved).
+    """
+    action_size = batch.action.shape[-1]
+    batch = batch.replace(obs=normalizer.apply(batch.obs),
+                          next_obs=normalizer.apply(batch.next_obs))
+    target = jax.lax.stop_gradient(td_target(cfg, state, batch, key))
+    (c_loss, q), c_grads = jax.value_and_grad(critic_loss, has_aux=True)(
+        state.critic_params, cfg, batch, target)
+    c_updates, critic_opt_state = _optimizer(cfg.critic_lr, cfg.max_grad_norm).update(
+        c_grads, state.critic_opt_state, state.critic_params)
+    critic_params = optax.apply_updates(state.critic_params, c_updates)
+
+    def actor_step(_):
+        a_loss, a_grads = jax.value_and_grad(actor_loss)(
+            state.actor_params, cfg, critic_params, batch.obs, action_size)
+        a_updates, actor_opt_state = _optimizer(cfg.actor_lr, cfg.max_grad_norm).update(
+            a_grads, state.actor_opt_state, state.actor_params)
+        actor_params = optax.apply_updates(state.actor_params, a_updates)
+        return (actor_params, actor_opt_state, polyak(state.target_actor_params, actor_params,
+                                                      cfg.tau),
+                polyak(state.target_critic_params, critic_params, cfg.tau), a_loss)
+
+    def hold(_):
+        return (state.actor_params, state.actor_opt_state, state.target_actor_params,
+                state.target_critic_params, jnp.zeros(()))
+
+    actor_due = (state.updates % cfg.effective_policy_delay) == 0
+    actor_params, actor_opt_state, target_actor, target_critic, a_loss = jax.lax.cond(
+        actor_due, actor_step, hold, None)
+    new_state = LearnerState(
+        actor_params=actor_params,
+        critic_params=critic_params,
+        target_actor_params=target_actor,
+        target_critic_params=target_critic,
+        actor_opt_state=actor_opt_state,
+        critic_opt_state=critic_opt_state,
+        updates=state.updates + 1,
+    )
+    info = {"critic_loss": c_loss, "actor_loss": a_loss, "q_mean": q[0].mean(), "q_std": q[0].std(),
+            "actor_updated": actor_due.astype(jnp.float32)}
+    return new_state, info
+
+
+def param_count(tree: dict) -> int:
+    """Number of scalars in a parameter tree."""
+    return sum(x.size for x in jax.tree.leaves(tree))
+
+
+def finite(tree) -> jnp.ndarray:
+    """True when every leaf of ``tree`` is finite."""
+    leaves = [jnp.isfinite(x).all() for x in jax.tree.leaves(tree)]
+    return jnp.stack(leaves).all() if leaves else jnp.array(True)
+
+

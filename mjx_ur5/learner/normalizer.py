@@ -1,0 +1,39 @@
+"""Running mean and variance of observations (Chan et al.'s parallel update), as a pytree."""
+
+from __future__ import annotations
+
+import flax.struct
+import jax.numpy as jnp
+
+
+@flax.struct.dataclass
+class Normalizer:
+    """Observation statistics; ``apply`` standardises with them. Lives in the checkpoint."""
+
+    mean: jnp.ndarray   # (obs,)
+    var: jnp.ndarray    # (obs,)
+    count: jnp.ndarray  # () number of observations seen
+    enabled: bool = flax.struct.field(pytree_node=False, default=True)
+
+    @classmethod
+    def create(cls, size: int, enabled: bool = True) -> Normalizer:
+        return cls(jnp.zeros(size), jnp.ones(size), jnp.zeros(()), enabled)
+
+    def update(self, batch: jnp.ndarray) -> Normalizer:
+        """Fold a batch (n, obs) into the statistics; identity when disabled."""
+        if not self.enabled:
+            return self
+        n = batch.shape[0]
+        batch_mean = batch.mean(0)
+        batch_var = batch.var(0)
+        total = self.count + n
+        delta = batch_mean - self.mean
+        mean = self.mean + delta * n / total
+        m2 = self.var * self.count + batch_var * n + delta**2 * self.count * n / total
+        return self.replace(mean=mean, var=m2 / total, count=total)
+
+    def apply(self, obs: jnp.ndarray) -> jnp.ndarray:
+        """(obs - mean) / std, clipped to +-10; identity when disabled."""
+        if not self.enabled:
+            return obs
+        return jnp.clip((obs - self.mean) / jnp.sqrt(self.var + 1e-8), -10.0, 10.0)

@@ -1,0 +1,151 @@
+"""Training configuration, backend-dependent defaults, and the full run configuration."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from typing import Any
+
+from mjx_ur5.env.config import EnvConfig
+from mjx_ur5.learner.agent import LearnerConfig
+
+CONFIG_KIND = "mjx_ur5.run_config"
+CONFIG_VERSION = 1
+
+
+@dataclasses.dataclass(frozen=True)
+class TrainConfig:
+    """How long and how the learner trains; env steps count single-environment steps."""
+
+    seed: int = 0
+    """Seed of networks, exploration and training targets."""
+    num_envs: int = 64
+    """Environments stepped in parallel."""
+    total_env_steps: int = 2_000_000
+    """Training budget in single-environment control steps."""
+    steps_per_iteration: int = 16
+    """Batched env steps per jit'd training iteration (K)."""
+    updates_per_step: float = 1.0
+    """Gradient updates per batched env step; an iteration does round(K * this) updates."""
+    batch_size: int = 256
+    """Minibatch size of each gradient update."""
+    buffer_size: int = 1_000_000
+    """Replay buffer capacity, in transitions."""
+    learning_starts: int = 10_000
+    """Env steps of uniform random actions before the policy acts and updates begin."""
+    exploration_noise: float = 0.1
+    """Std of the Gaussian noise added to the policy's actions while training."""
+    normalize_observations: bool = True
+    """Standardise observations with running statistics (kept in the checkpoint)."""
+    eval_every: int = 200_000
+    """Evaluate on the held-out targets every this many env steps (and at the end)."""
+    num_eval_targets: int = 100
+    """Size of the held-out target set used during training."""
+    eval_seed: int = 1000
+    """Seed of the held-out target set (eval.py and the OMPL sweep use the same function)."""
+    checkpoint_every: int = 500_000
+    """Save a checkpoint every this many env steps (and at the end)."""
+    keep_checkpoints: int = 3
+    """Checkpoints kept on disk."""
+    time_limit_minutes: float = 0.0
+    """Stop (with a final evaluation and checkpoint) after this much wall-clock; 0: no limit."""
+    run_dir: str = ""
+    """Run directory; empty means runs/<algo>-<time>."""
+    resume: bool = False
+    """Continue the run in ``run_dir`` from its latest checkpoint."""
+    progress: bool = True
+    """Show a progress bar."""
+
+    def __post_init__(self) -> None:
+        positive = ("num_envs", "total_env_steps", "steps_per_iteration", "batch_size",
+                    "buffer_size", "eval_every", "num_eval_targets", "checkpoint_every",
+                    "keep_checkpoints")
+        for name in positive:
+            value = getattr(self, name)
+            if not isinstance(value, int) or value < 1:
+                raise ValueError(f"{name} must be a positive integer, got {value!r}")
+        if self.updates_per_step < 0:
+            raise ValueError(f"updates_per_step must be >= 0, got {self.updates_per_step}")
+        if self.exploration_noise < 0:
+            raise ValueError(f"exploration_noise must be >= 0, got {self.exploration_noise}")
+        if self.time_limit_minutes < 0:
+            raise ValueError(f"time_limit_minutes must be >= 0, got {self.time_limit_minutes}")
+        if self.learning_starts < 0:
+            raise ValueError(f"learning_starts must be >= 0, got {self.learning_starts}")
+        if self.buffer_size < self.num_envs * self.steps_per_iteration:
+            raise ValueError(f"buffer_size {self.buffer_size} is smaller than one iteration's "
+                             f"transitions ({self.num_envs} envs x {self.steps_per_iteration} "
+                             f"steps); raise --buffer-size")
+        if self.resume and not self.run_dir:
+            raise ValueError("--resume needs --run-dir naming the run to continue")
+
+    @property
+    def updates_per_iteration(self) -> int:
+        return int(round(self.steps_per_iteration * self.updates_per_step))
+
+    @property
+    def env_steps_per_iteration(self) -> int:
+        return self.num_envs * self.steps_per_iteration
+
+
+@dataclasses.dataclass(frozen=True)
+class RunConfig:
+    """Everything needed to rebuild the env, the learner and the training run."""
+
+    env: EnvConfig = dataclasses.field(default_factory=EnvConfig)
+    learner: LearnerConfig = dataclasses.field(default_factory=LearnerConfig)
+    train: TrainConfig = dataclasses.field(default_factory=TrainConfig)
+
+    def to_json(self) -> dict[str, Any]:
+        return {"kind": CONFIG_KIND, "version": CONFIG_VERSION,
+                "env": dataclasses.asdict(self.env), "learner": dataclasses.asdict(self.learner),
+                "train": dataclasses.asdict(self.train)}
+
+    @classmethod
+    def from_json(cls, blob: dict[str, Any]) -> RunConfig:
+        """Rebuild from ``to_json`` output; ValueError if it is not an mjx_ur5 run config."""
+        if not isinstance(blob, dict) or blob.get("kind") != CONFIG_KIND:
+            raise ValueError("not an mjx_ur5 run configuration (missing kind "
+                             f"{CONFIG_KIND!r}); was this checkpoint written by mjx_ur5?")
+        if blob.get("version") != CONFIG_VERSION:
+            raise ValueError(f"run configuration version {blob.get('version')} is not "
+                             f"supported (expected {CONFIG_VERSION})")
+        return cls(env=_build(EnvConfig, blob["env"]), learner=_build(LearnerConfig,
+                                                                      blob["learner"]),
+                   train=_build(TrainConfig, blob["train"]))
+
+    def dumps(self) -> str:
+        return json.dumps(self.to_json(), indent=2)
+
+
+def _build(cls, values: dict[str, Any]):
+    fields = {f.name: f for f in dataclasses.fields(cls)}
+    unknown = set(values) - set(fields)
+    if unknown:
+        raise ValueError(f"unknown {cls.__name__} fields {sorted(unknown)}")
+    kwargs = {}
+    for name, value in values.items():
+        default = fields[name].default
+        kwargs[name] = tuple(tuple(v) if isinstance(v, list) else v for v in value) \
+            if isinstance(value, list) else value
+        if isinstance(default, tuple) and isinstance(kwargs[name], tuple):
+            kwargs[name] = tuple(kwargs[name])
+    return cls(**kwargs)
+
+
+# Defaults chosen per backend from measurements (README, "Training defaults").
+CPU_DEFAULTS: dict[str, dict[str, Any]] = {
+    "train": {},
+    "learner": {},
+}
+GPU_DEFAULTS: dict[str, dict[str, Any]] = {
+    "train": {"num_envs": 4096, "batch_size": 4096, "total_env_steps": 50_000_000,
+              "num_eval_targets": 1000, "eval_every": 5_000_000,
+              "checkpoint_every": 25_000_000},
+    "learner": {},
+}
+
+
+def backend_defaults(backend: str) -> dict[str, dict[str, Any]]:
+    """Overrides of the dataclass defaults for ``backend`` ('cpu', 'gpu', 'cuda', 'tpu')."""
+    return CPU_DEFAULTS if backend == "cpu" else GPU_DEFAULTS

@@ -1,0 +1,164 @@
+"""The fused training iteration: all envs step K times, then U gradient updates, in one jit.
+
+Levels, from the inside out:
+  update step    ``learner.update``               one pure gradient update
+  iteration      ``make_iteration(...)``          lax.scan over K env steps, then over U updates
+  run            ``mjx_ur5.training.run.train``   the Python loop: logs, evaluates, checkpoints
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import flax.struct
+import jax
+import jax.numpy as jnp
+from brax.envs.base import State
+
+from mjx_ur5.env.reach import UR5Reach
+from mjx_ur5.env.wrappers import AutoResetVmap
+from mjx_ur5.learner.agent import LearnerConfig, LearnerState, finite, init_learner, update
+from mjx_ur5.learner.agent import policy_action as _policy_action
+from mjx_ur5.learner.normalizer import Normalizer
+from mjx_ur5.learner.replay import ReplayBuffer, Transition
+from mjx_ur5.training.config import RunConfig
+
+
+@flax.struct.dataclass
+class TrainState:
+    """Everything a training run carries between iterations (and saves in a checkpoint)."""
+
+    learner: LearnerState
+    buffer: ReplayBuffer
+    normalizer: Normalizer
+    env_state: State            # batched, leading axis num_envs
+    episode_return: jnp.ndarray  # (num_envs,) return of each env's running episode
+    rng: jax.Array              # (2,) key
+    env_steps: jnp.ndarray      # () int32, single-env steps taken
+    iteration: jnp.ndarray      # () int32
+
+
+def batched_env(env: UR5Reach, cfg: RunConfig) -> AutoResetVmap:
+    return AutoResetVmap(env, cfg.train.num_envs)
+
+
+def init_train_state(env: UR5Reach, cfg: RunConfig) -> TrainState:
+    """Fresh learner, empty buffer, first episodes of every env, from ``cfg.train.seed``.
+
+    Built under jit so that its arrays carry the same placement as the iteration's outputs
+    (an eagerly built state compiled the iteration a second time).
+    """
+    return jax.jit(lambda key: _init_train_state(env, cfg, key))(
+        jax.random.PRNGKey(cfg.train.seed))
+
+
+def _init_train_state(env: UR5Reach, cfg: RunConfig, key: jax.Array) -> TrainState:
+    k_learner, k_env, k_run = jax.random.split(key, 3)
+    venv = batched_env(env, cfg)
+    obs_size, action_size = env.observation_size, env.action_size
+    return TrainState(
+        learner=init_learner(k_learner, cfg.learner, obs_size, action_size),
+        buffer=ReplayBuffer.create(cfg.train.buffer_size, obs_size, action_size),
+        normalizer=Normalizer.create(obs_size, cfg.train.normalize_observations),
+        env_state=venv.reset(k_env),
+        episode_return=jnp.zeros(cfg.train.num_envs),
+        rng=k_run,
+        env_steps=jnp.zeros((), jnp.int32),
+        iteration=jnp.zeros((), jnp.int32),
+    )
+
+
+def policy_fn(cfg: LearnerConfig, actor_params: dict, normalizer: Normalizer,
+              action_size: int) -> Callable[[jnp.ndarray], jnp.ndarray]:
+    """The deterministic policy on raw observations (normalisation included)."""
+    return lambda obs: _policy_action(cfg, actor_params, normalizer.apply(obs), action_size)
+
+
+def make_iteration(env: UR5Reach, cfg: RunConfig) -> Callable[[TrainState], tuple]:
+    """The jit'd training iteration ``TrainState -> (TrainState, metrics)``; state donated."""
+    venv = batched_env(env, cfg)
+    tc, lc = cfg.train, cfg.learner
+    action_size = env.action_size
+    n_updates = tc.updates_per_iteration
+
+    def env_step(carry, key):
+        ts = carry
+        k_noise, k_random = jax.random.split(key)
+        obs = ts.env_state.obs
+        action = _policy_action(lc, ts.learner.actor_params, ts.normalizer.apply(obs),
+                                action_size)
+        action = action + tc.exploration_noise * jax.random.normal(k_noise, action.shape)
+        random_action = jax.random.uniform(k_random, action.shape, minval=-1.0, maxval=1.0)
+        action = jnp.where(ts.env_steps < tc.learning_starts, random_action, action)
+        action = jnp.clip(action, -1.0, 1.0)
+        nxt = venv.step(ts.env_state, action)
+        transition = Transition(obs=obs, action=action, reward=nxt.reward,
+                                next_obs=nxt.info["final_obs"],
+                                discount=1.0 - nxt.info["terminated"])
+        ret = ts.episode_return + nxt.reward
+        stats = {
+            "reward": nxt.reward.mean(),
+            "episodes": nxt.done.sum(),
+            "successes": nxt.info["terminated"].sum(),
+            "return_sum": (ret * nxt.done).sum(),
+            "return_sq_sum": (ret**2 * nxt.done).sum(),
+            "limit_stops": nxt.metrics["limit_stops"].sum(),
+            "limit_violations": _violations(env, nxt.info["final_obs"]).sum(),
+        }
+        ts = ts.replace(env_state=nxt, episode_return=ret * (1.0 - nxt.done),
+                        env_steps=ts.env_steps + tc.num_envs)
+        return ts, (transition, stats)
+
+    def grad_step(carry, key):
+        learner, buffer, normalizer = carry
+        k_sample, k_update = jax.random.split(key)
+        batch = buffer.sample(k_sample, tc.batch_size)
+        learner, info = update(lc, learner, batch, normalizer, k_update)
+        return (learner, buffer, normalizer), info
+
+    def iteration(ts: TrainState) -> tuple[TrainState, dict]:
+        rng, k_env, k_upd = jax.random.split(ts.rng, 3)
+        ts, (transitions, stats) = jax.lax.scan(
+            env_step, ts, jax.random.split(k_env, tc.steps_per_iteration))
+        flat = jax.tree.map(lambda x: x.reshape((-1,) + x.shape[2:]), transitions)
+        buffer = ts.buffer.add(flat)
+        normalizer = ts.normalizer.update(flat.obs)
+        learner = ts.learner
+
+        def learn(_):
+            (new_learner, _, _), infos = jax.lax.scan(
+                grad_step, (learner, buffer, normalizer),
+                jax.random.split(k_upd, n_updates))
+            return new_learner, jax.tree.map(jnp.mean, infos)
+
+        def skip(_):
+            zeros = {k: jnp.zeros(()) for k in ("critic_loss", "actor_loss", "q_mean",
+                                                "q_std", "actor_updated")}
+            return learner, zeros
+
+        learning = (ts.env_steps >= tc.learning_starts) & (n_updates > 0)
+        learner, infos = jax.lax.cond(learning, learn, skip, None)
+        metrics = {k: v.sum() if k not in ("reward",) else v.mean()
+                   for k, v in stats.items()}
+        metrics.update(infos)
+        metrics["reward_std"] = transitions.reward.std()
+        metrics["finite"] = finite((learner.actor_params, learner.critic_params)) & \
+            jnp.isfinite(infos["critic_loss"]) & jnp.isfinite(infos["actor_loss"])
+        metrics["updates"] = learner.updates
+        metrics["learning"] = learning.astype(jnp.float32)
+        ts = ts.replace(learner=learner, buffer=buffer, normalizer=normalizer, rng=rng,
+                        iteration=ts.iteration + 1)
+        return ts, metrics
+
+    return jax.jit(iteration, donate_argnums=0)
+
+
+def _violations(env: UR5Reach, obs: jnp.ndarray) -> jnp.ndarray:
+    """Actuated joints outside their allowable range after a step: (num_envs,).
+
+    Reads the joint angles of the state each step reached (``final_obs``, before any reset).
+    """
+    q = obs[:, :env.action_size]
+    low = jnp.asarray(env.cfg.allowable_low)
+    high = jnp.asarray(env.cfg.allowable_high)
+    return ((q < low - 1e-6) | (q > high + 1e-6)).sum(-1)

@@ -1,0 +1,224 @@
+"""The training run: the Python loop around the jit'd iteration (the one impure boundary).
+
+It logs, evaluates on the held-out targets, checkpoints, and stops cleanly on a NaN.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import time
+from pathlib import Path
+
+import jax
+import numpy as np
+
+from mjx_ur5.checkpoints import Checkpointer, CheckpointError, abstract, locate, read_config
+from mjx_ur5.env.reach import make_env
+from mjx_ur5.env.targets import target_set_keys
+from mjx_ur5.evaluation.rollout import rollout, summarize
+from mjx_ur5.training.config import RunConfig
+from mjx_ur5.training.loop import TrainState, init_train_state, make_iteration, policy_fn
+from mjx_ur5.training.records import MetricsLog, plot_curves
+
+# Fields that may differ between a run and its resumption; all others must match.
+RESUMABLE_FIELDS = {"total_env_steps", "run_dir", "resume", "progress", "eval_every",
+                    "checkpoint_every", "time_limit_minutes"}
+LOG_ROWS = 200  # aim for about this many metric rows per run
+
+
+class TrainingDiverged(RuntimeError):
+    """A loss or a parameter became NaN or infinite."""
+
+
+@dataclasses.dataclass
+class TrainResult:
+    run_dir: Path
+    checkpoint: Path
+    env_steps: int
+    eval_success_rate: float
+    num_eval_targets: int
+    wall_seconds: float
+    compile_seconds: float
+    limit_violations: int
+    limit_stops: int
+
+
+def policy_tree(state: TrainState) -> dict:
+    """What acting needs, saved apart from the full state: actor parameters and normaliser."""
+    return {"actor_params": state.learner.actor_params, "normalizer": state.normalizer}
+
+
+def default_run_dir(cfg: RunConfig) -> Path:
+    return Path("runs") / f"{cfg.learner.algo}-{time.strftime('%Y%m%d-%H%M%S')}"
+
+
+def make_evaluator(env, cfg: RunConfig):
+    """Jit'd ``(actor_params, normalizer) -> summary`` on the fixed held-out target set."""
+    keys = target_set_keys(cfg.train.eval_seed, cfg.train.num_eval_targets)
+
+    def evaluate(actor_params, normalizer):
+        return summarize(rollout(env, policy_fn(cfg.learner, actor_params, normalizer,
+                                                env.action_size), keys))
+
+    return jax.jit(evaluate)
+
+
+def _check_resumable(saved: RunConfig, cfg: RunConfig) -> None:
+    for part in ("env", "learner", "train"):
+        a, b = dataclasses.asdict(getattr(saved, part)), dataclasses.asdict(getattr(cfg, part))
+        diff = [k for k in a if a[k] != b[k] and k not in RESUMABLE_FIELDS]
+        if diff:
+            raise CheckpointError(
+                f"cannot resume: {part} settings {diff} differ from the saved run "
+                f"(saved: {[a[k] for k in diff]}, given: {[b[k] for k in diff]}); drop "
+                f"those flags to resume as saved")
+
+
+def train(cfg: RunConfig, log=print) -> TrainResult:
+    """Train per ``cfg``; returns where the final checkpoint is and its held-out success."""
+    tc = cfg.train
+    run_dir = Path(tc.run_dir) if tc.run_dir else default_run_dir(cfg)
+    if tc.resume:
+        run_dir, step = locate(run_dir)
+        _check_resumable(read_config(run_dir / "checkpoints" / str(step)), cfg)
+    elif (run_dir / "checkpoints").exists():
+        raise CheckpointError(f"{run_dir} already holds a run; pass --resume to continue it "
+                              f"or choose another --run-dir (nothing was overwritten)")
+    run_dir.mkdir(parents=True, exist_ok=True)
+    cfg = dataclasses.replace(cfg, train=dataclasses.replace(tc, run_dir=str(run_dir)))
+    (run_dir / "config.json").write_text(cfg.dumps())
+
+    env = make_env(cfg.env)
+    t_start = time.time()
+    state = init_train_state(env, cfg)
+    checkpointer = Checkpointer(run_dir, tc.keep_checkpoints)
+    resume_step = None
+    if tc.resume:
+        state, resume_step = checkpointer.restore_state(abstract(state))
+        log(f"resumed {run_dir} at {resume_step:,} env steps")
+    metrics_log = MetricsLog(run_dir, resume_step)
+    iteration = make_iteration(env, cfg)
+    evaluate = make_evaluator(env, cfg)
+
+    t0 = time.time()
+    iteration = iteration.lower(state).compile()
+    evaluate_c = evaluate.lower(state.learner.actor_params, state.normalizer).compile()
+    compile_seconds = time.time() - t0
+    log(f"compiled the training iteration and the evaluator in {compile_seconds:.1f} s "
+        f"({jax.default_backend()}, {tc.num_envs} envs, {tc.steps_per_iteration} steps and "
+        f"{tc.updates_per_iteration} updates per iteration)")
+
+    per_iter = tc.env_steps_per_iteration
+    total_iters = math.ceil(tc.total_env_steps / per_iter)
+    done_iters = int(state.iteration)
+    log_every = max(1, total_iters // LOG_ROWS)
+    eval_every = max(1, tc.eval_every // per_iter)
+    ckpt_every = max(1, tc.checkpoint_every // per_iter)
+    deadline = t0 + 60 * tc.time_limit_minutes if tc.time_limit_minutes else math.inf
+
+    bar = _progress(tc, done_iters * per_iter)
+    window: list[dict] = []
+    last_eval = {"success_rate": math.nan, "final_distance": math.nan}
+    totals = {"limit_violations": 0, "limit_stops": 0}
+    t_window = time.time()
+    prev_updates = int(state.learner.updates)
+    stopped_early = False
+    try:
+        while done_iters < total_iters:
+            state, metrics = iteration(state)
+            metrics = jax.device_get(metrics)
+            done_iters += 1
+            if not bool(metrics["finite"]):
+                raise TrainingDiverged(
+                    f"NaN or inf in the losses or parameters at iteration {done_iters} "
+                    f"({done_iters * per_iter:,} env steps); training stopped, the last "
+                    f"checkpoint in {checkpointer.directory} is intact. Lower the learning "
+                    f"rates or set --max-grad-norm.")
+            window.append(metrics)
+            for key in totals:
+                totals[key] += int(metrics[key])
+            env_steps = int(state.env_steps)
+            final = done_iters == total_iters or time.time() > deadline
+            if done_iters % eval_every == 0 or final:
+                last_eval = jax.device_get(evaluate_c(state.learner.actor_params,
+                                                      state.normalizer))
+            if done_iters % log_every == 0 or done_iters % eval_every == 0 or final:
+                now = time.time()
+                row = _row(window, env_steps, now - t_start, now - t_window, per_iter,
+                           prev_updates, last_eval, done_iters % eval_every == 0 or final)
+                prev_updates = row["updates"]
+                metrics_log.write(row)
+                if bar is not None:
+                    bar.update(env_steps - bar.n)
+                    bar.set_postfix(sps=f"{row['env_steps_per_second']:.3g}",
+                                    reward=f"{row['reward_mean']:.4f}",
+                                    success=f"{row['train_success_rate']:.2f}",
+                                    eval=f"{float(last_eval['success_rate']):.2f}")
+                window, t_window = [], now
+            if done_iters % ckpt_every == 0 or final:
+                checkpointer.save(env_steps, state, policy_tree(state), cfg)
+            if final:
+                stopped_early = done_iters < total_iters
+                break
+    finally:
+        checkpointer.close()
+        metrics_log.close()
+        if bar is not None:
+            bar.close()
+    if stopped_early:
+        log(f"stopped at the time limit of {tc.time_limit_minutes} min")
+    plot_curves(run_dir)
+    step = int(state.env_steps)
+    result = TrainResult(
+        run_dir=run_dir, checkpoint=checkpointer.directory / str(step), env_steps=step,
+        eval_success_rate=float(last_eval["success_rate"]),
+        num_eval_targets=tc.num_eval_targets, wall_seconds=time.time() - t_start,
+        compile_seconds=compile_seconds, limit_violations=totals["limit_violations"],
+        limit_stops=totals["limit_stops"])
+    (run_dir / "summary.json").write_text(json.dumps(
+        {k: str(v) if isinstance(v, Path) else v for k, v in dataclasses.asdict(result).items()},
+        indent=2))
+    return result
+
+
+def _row(window, env_steps, wall, window_seconds, per_iter, prev_updates, last_eval,
+         with_eval):
+    """One metrics row aggregated over the iterations since the last row."""
+    stack = {k: np.array([m[k] for m in window], dtype=np.float64) for k in window[0]}
+    episodes = stack["episodes"].sum()
+    ret_mean = stack["return_sum"].sum() / max(episodes, 1)
+    ret_var = stack["return_sq_sum"].sum() / max(episodes, 1) - ret_mean**2
+    learned = stack["learning"] > 0
+    seconds = max(window_seconds, 1e-9)
+    mean_if = lambda key: stack[key][learned].mean() if learned.any() else math.nan  # noqa: E731
+    return {
+        "env_steps": env_steps,
+        "updates": int(stack["updates"][-1]),
+        "wall_seconds": wall,
+        "env_steps_per_second": len(window) * per_iter / seconds,
+        "updates_per_second": (stack["updates"][-1] - prev_updates) / seconds,
+        "reward_mean": stack["reward"].mean(),
+        "reward_std": stack["reward_std"].mean(),
+        "episode_return_mean": ret_mean if episodes else math.nan,
+        "episode_return_std": math.sqrt(max(ret_var, 0.0)) if episodes else math.nan,
+        "episodes": int(episodes),
+        "train_success_rate": stack["successes"].sum() / max(episodes, 1),
+        "q_mean": mean_if("q_mean"),
+        "q_std": mean_if("q_std"),
+        "critic_loss": mean_if("critic_loss"),
+        "actor_loss": mean_if("actor_loss"),
+        "limit_stops": int(stack["limit_stops"].sum()),
+        "limit_violations": int(stack["limit_violations"].sum()),
+        "eval_success_rate": float(last_eval["success_rate"]) if with_eval else "",
+        "eval_final_distance": float(last_eval["final_distance"]) if with_eval else "",
+    }
+
+
+def _progress(tc, initial):
+    if not tc.progress:
+        return None
+    from tqdm import tqdm
+    return tqdm(total=tc.total_env_steps, initial=initial, unit="step", unit_scale=True,
+                dynamic_ncols=True, desc="train")
