@@ -169,7 +169,10 @@ def train(cfg: RunConfig, log=print) -> TrainResult:
             bar.close()
     if stopped_early:
         log(f"stopped at the time limit of {tc.time_limit_minutes} min")
-    plot_curves(run_dir)
+    try:
+        plot_curves(run_dir)
+    except ImportError as err:  # matplotlib is a dependency; a bare GPU image may lack it
+        log(f"no plots: {err}")
     step = int(state.env_steps)
     result = TrainResult(
         run_dir=run_dir, checkpoint=checkpointer.directory / str(step), env_steps=step,
