@@ -45,14 +45,20 @@ DOWN = np.array([0.0, 0.0, -1.0])
 def load_model(cfg: EnvConfig) -> mujoco.MjModel:
     """The C MuJoCo model of the task as the environment simulates it.
 
-    The physics timestep is ``control_dt / physics_substeps``, and contacts are disabled:
+    The physics timestep is ``control_dt / physics_substeps``; contacts are disabled:
     the reach task has no obstacles, the paper's reward has no collision term, and contact
     detection would dominate MJX's cost. (The scene keeps its collision geometry for the
     planning baseline and for evaluation, which check it with C MuJoCo.)
     """
     model = mujoco.MjModel.from_xml_path(str(scene_path(cfg)))
     model.opt.timestep = cfg.control_dt / cfg.physics_substeps
-    model.opt.disableflags |= mujoco.mjtDisableBit.mjDSBL_CONTACT
+    # The model has no joint limits or equalities, so disabling the constraint pipeline
+    # changes nothing but MJX's cost; joint damping (~1 N m s/rad against 0.1 kg m^2 of
+    # armature) is integrated explicitly, stable by a factor of 100 at 2 ms. Measured on the
+    # 2-core CPU at 1,024 envs: compile 7.8 -> 5.6 s, physics +10%.
+    disable = mujoco.mjtDisableBit
+    model.opt.disableflags |= disable.mjDSBL_CONTACT | disable.mjDSBL_CONSTRAINT | \
+        disable.mjDSBL_EULERDAMP
     # MJX rejects geom pairs it cannot collide (cylinder-box) even with contacts disabled.
     model.geom_contype[:] = 0
     model.geom_conaffinity[:] = 0

@@ -5,6 +5,7 @@ It logs, evaluates on the held-out targets, checkpoints, and stops cleanly on a 
 
 from __future__ import annotations
 
+import concurrent.futures
 import dataclasses
 import json
 import math
@@ -103,12 +104,29 @@ def train(cfg: RunConfig, log=print) -> TrainResult:
     evaluate = make_evaluator(env, cfg)
 
     t0 = time.time()
-    iteration = iteration.lower(state).compile()
-    evaluate_c = evaluate.lower(state.learner.actor_params, state.normalizer).compile()
-    compile_seconds = time.time() - t0
-    log(f"compiled the training iteration and the evaluator in {compile_seconds:.1f} s "
-        f"({jax.default_backend()}, {tc.num_envs} envs, {tc.steps_per_iteration} steps and "
-        f"{tc.updates_per_iteration} updates per iteration)")
+    # The evaluator compiles in a worker thread while training starts (XLA compiles outside
+    # the GIL); the first evaluation waits for it.
+    with concurrent.futures.ThreadPoolExecutor(max_workers=1) as pool:
+        eval_args = abstract((state.learner.actor_params, state.normalizer))
+        evaluator_future = pool.submit(lambda: evaluate.lower(*eval_args).compile())
+        iteration = iteration.lower(state).compile()
+        compile_seconds = time.time() - t0
+        log(f"compiled the training iteration in {compile_seconds:.1f} s "
+            f"({jax.default_backend()}, {tc.num_envs} envs, {tc.steps_per_iteration} steps and "
+            f"{tc.updates_per_iteration} updates per iteration)")
+        result = _loop(cfg, state, iteration, evaluator_future, checkpointer, metrics_log,
+                       run_dir, t_start, t0, log)
+    result.compile_seconds = compile_seconds
+    (run_dir / "summary.json").write_text(json.dumps(
+        {k: str(v) if isinstance(v, Path) else v for k, v in dataclasses.asdict(result).items()},
+        indent=2))
+    return result
+
+
+def _loop(cfg, state, iteration, evaluator_future, checkpointer, metrics_log, run_dir,
+          t_start, t0, log) -> TrainResult:
+    tc = cfg.train
+    evaluate_c = None
 
     per_iter = tc.env_steps_per_iteration
     total_iters = math.ceil(tc.total_env_steps / per_iter)
@@ -142,6 +160,8 @@ def train(cfg: RunConfig, log=print) -> TrainResult:
             env_steps = int(state.env_steps)
             final = done_iters == total_iters or time.time() > deadline
             if done_iters % eval_every == 0 or final:
+                if evaluate_c is None:
+                    evaluate_c = evaluator_future.result()
                 last_eval = jax.device_get(evaluate_c(state.learner.actor_params,
                                                       state.normalizer))
             if done_iters % log_every == 0 or done_iters % eval_every == 0 or final:
@@ -178,11 +198,8 @@ def train(cfg: RunConfig, log=print) -> TrainResult:
         run_dir=run_dir, checkpoint=checkpointer.directory / str(step), env_steps=step,
         eval_success_rate=float(last_eval["success_rate"]),
         num_eval_targets=tc.num_eval_targets, wall_seconds=time.time() - t_start,
-        compile_seconds=compile_seconds, limit_violations=totals["limit_violations"],
+        compile_seconds=0.0, limit_violations=totals["limit_violations"],
         limit_stops=totals["limit_stops"])
-    (run_dir / "summary.json").write_text(json.dumps(
-        {k: str(v) if isinstance(v, Path) else v for k, v in dataclasses.asdict(result).items()},
-        indent=2))
     return result
 
 
