@@ -1,0 +1,10 @@
+"""The OMPL planning baseline: the paper's "standard path planning method", rebuilt here.
+
+  ik.py          closed-form UR5 inverse kinematics (8 solutions), the reach-down goal
+  collision.py   C MuJoCo collision checking of joint configurations on the task scene
+  planner.py     OMPL joint-space planning (RRTConnect and the other bound planners)
+  execute.py     time parameterisation and execution on the RL env's physics model
+  metrics.py     jerk, joint-limit excess and end-effector path length of an episode
+  pipeline.py    one held-out episode end to end, with its failure cause
+  ompl_sweep.py  planners x time limits over a held-out set: `python -m ...ompl_sweep`
+"""

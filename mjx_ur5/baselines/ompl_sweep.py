@@ -1,0 +1,355 @@
+"""Sweep the OMPL baseline over planners x time limits on a held-out target set.
+
+    python -m mjx_ur5.baselines.ompl_sweep --num-targets 1000 --seed 0 \\
+        --json benchmarks/results/ompl_sweep_cpu.json [--planner RRTConnect RRTstar ...] \\
+        [--time-limit 1 5 ...] [--workers 2]
+
+The targets and start poses are ``held_out_episodes(UR5Reach(EnvConfig()), seed, n)``, the
+same episodes ``eval.py`` judges the learned policy on. OMPL's bindings hold the GIL while
+planning, so targets are spread over worker processes (spawned: the parent has JAX running).
+Writes one JSON file (``kind: "ompl_sweep"``) and prints a markdown table.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import math
+import multiprocessing
+import os
+import platform
+import sys
+import tempfile
+import time
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+
+from mjx_ur5.baselines.execute import ExecutionConfig
+from mjx_ur5.baselines.pipeline import (
+    FAILURE_CAUSES,
+    GOAL_SELECTIONS,
+    BaselineConfig,
+    OmplBaseline,
+    clean_json,
+)
+from mjx_ur5.baselines.planner import PLANNERS, PlannerConfig
+
+TRIAL_COUNTS = (10, 20, 40)  # the paper's Table 1 columns
+JSON_KIND = "ompl_sweep"
+
+
+@dataclasses.dataclass(frozen=True)
+class SweepConfig:
+    """One sweep: which episodes, which planners and limits, how many processes."""
+
+    num_targets: int = 40
+    seed: int = 0
+    planners: tuple[str, ...] = ("RRTConnect",)
+    time_limits: tuple[float, ...] = (1.0,)
+    workers: int = 0
+    """Worker processes; 0 means one per CPU core. 1 runs in this process."""
+    planner: PlannerConfig = dataclasses.field(default_factory=PlannerConfig)
+    """Template of every query; planner and time_limit are replaced per run."""
+    baseline: BaselineConfig = dataclasses.field(default_factory=BaselineConfig)
+
+    def __post_init__(self) -> None:
+        if self.num_targets < 1:
+            raise ValueError(f"num-targets must be >= 1, got {self.num_targets}")
+        if not self.planners or not self.time_limits:
+            raise ValueError("name at least one planner and one time limit")
+        for name in self.planners:
+            if name not in PLANNERS:
+                raise ValueError(f"unknown planner {name!r}; choose from {', '.join(PLANNERS)}")
+        for limit in self.time_limits:
+            if not (limit > 0 and math.isfinite(limit)):
+                raise ValueError(f"time limit must be a positive number of seconds, got {limit}")
+        if self.workers < 0:
+            raise ValueError(f"workers must be >= 0, got {self.workers}")
+
+    def runs(self) -> list[PlannerConfig]:
+        """The planner configurations of the sweep, planner-major."""
+        return [dataclasses.replace(self.planner, planner=p, time_limit=t)
+                for p in self.planners for t in self.time_limits]
+
+    def num_workers(self) -> int:
+        return self.workers or os.cpu_count() or 1
+
+
+def episodes(seed: int, num_targets: int, env_cfg=None) -> dict[str, np.ndarray]:
+    """The held-out episodes {'start_q': (n, 6), 'target': (n, 3)} the policy is judged on."""
+    from mjx_ur5.env import UR5Reach, held_out_episodes
+
+    env = UR5Reach(env_cfg)
+    data = held_out_episodes(env, seed, num_targets)
+    return {k: np.asarray(v, dtype=np.float64) for k, v in data.items()}
+
+
+# --- worker side: one OmplBaseline per process ---------------------------------------------
+_WORKER: OmplBaseline | None = None
+
+
+def _init_worker(baseline_cfg: BaselineConfig, seed: int) -> None:
+    from ompl import util as ou
+
+    global _WORKER
+    ou.setLogLevel(ou.LOG_NONE)
+    ou.RNG.setSeed(seed)
+    _WORKER = OmplBaseline(baseline_cfg)
+
+
+def _run_task(task: tuple[int, int, PlannerConfig, np.ndarray, np.ndarray]) -> tuple:
+    run_index, target_index, planner_cfg, start_q, target = task
+    row = _WORKER.run_episode(start_q, target, planner_cfg)
+    return run_index, target_index, row
+
+
+def run_sweep(cfg: SweepConfig, progress: bool = True) -> dict:
+    """Run the sweep and return the JSON-ready report (see ``summarise``)."""
+    from tqdm import tqdm
+
+    t0 = time.perf_counter()
+    runs = cfg.runs()
+    workers = min(cfg.num_workers(), cfg.num_targets * len(runs))
+    pool = None
+    if workers > 1:
+        # Spawned before JAX runs here, so the workers' imports overlap the episode set-up.
+        context = multiprocessing.get_context("spawn")
+        pool = context.Pool(workers, initializer=_init_worker,
+                            initargs=(cfg.baseline, cfg.seed))
+    try:
+        data = episodes(cfg.seed, cfg.num_targets, cfg.baseline.env)
+        tasks = [(r, i, run, data["start_q"][i], data["target"][i])
+                 for r, run in enumerate(runs) for i in range(cfg.num_targets)]
+        rows: list[list[dict | None]] = [[None] * cfg.num_targets for _ in runs]
+        bar = tqdm(total=len(tasks), desc="ompl sweep", unit="episode", disable=not progress,
+                   file=sys.stderr, dynamic_ncols=True)
+        if pool is None:
+            _init_worker(cfg.baseline, cfg.seed)
+            results = map(_run_task, tasks)
+        else:
+            results = pool.imap_unordered(_run_task, tasks, chunksize=4)
+        for run_index, target_index, row in results:
+            rows[run_index][target_index] = row
+            bar.update()
+        bar.close()
+    finally:
+        if pool is not None:
+            pool.close()
+            pool.join()
+    wall = time.perf_counter() - t0
+    return summarise(cfg, runs, data, rows, wall, workers)
+
+
+def _stats(values: list) -> dict | None:
+    values = [float(v) for v in values if v is not None]
+    if not values:
+        return None
+    array = np.array(values)
+    return {"mean": float(array.mean()), "median": float(np.median(array)),
+            "p95": float(np.percentile(array, 95)), "max": float(array.max())}
+
+
+def trial_rates(successes: Sequence[bool]) -> dict[str, float]:
+    """Success rate over the first 10 / 20 / 40 episodes (those the set has), as Table 1."""
+    return {str(k): float(np.mean(successes[:k])) for k in TRIAL_COUNTS if k <= len(successes)}
+
+
+def aggregate(run: PlannerConfig, rows: list[dict]) -> dict:
+    """Per-run summary of per-episode ``rows``."""
+    successes = [bool(r["success"]) for r in rows]
+    executed = [r for r in rows if r["jerk_rms"] is not None]
+    won = [r for r in rows if r["success"]]
+    return {
+        "planner": run.planner,
+        "time_limit": run.time_limit,
+        "num_targets": len(rows),
+        "success_rate": float(np.mean(successes)),
+        "success_rate_untimed": float(np.mean([bool(r["success_untimed"]) for r in rows])),
+        "trials": trial_rates(successes),
+        "failures": {cause: sum(r["failure"] == cause for r in rows) for cause in FAILURE_CAUSES},
+        "failure_details": _counts(f"{r['failure']}:{r['failure_detail']}" for r in rows
+                                   if r["failure"]),
+        "executed_collisions": sum(bool(r["executed_collision"]) for r in rows),
+        "plan_time": _stats([r["plan_time"] for r in rows]),
+        "simplify_time": _stats([r["simplify_time"] for r in rows]),
+        "time_to_arrival": _stats([r["time_to_arrival"] for r in won]),
+        "trajectory_duration": _stats([r["trajectory_duration"] for r in executed]),
+        "jerk_rms": _stats([r["jerk_rms"] for r in executed]),
+        "jerk_max": _stats([r["jerk_max"] for r in executed]),
+        "limit_excess_max": _stats([r["limit_excess_max"] for r in executed]),
+        "limit_excess_steps": _stats([r["limit_excess_steps"] for r in executed]),
+        "episodes_outside_allowable": sum(r["limit_excess_steps"] > 0 for r in executed),
+        "ee_path_length": _stats([r["ee_path_length"] for r in executed]),
+    }
+
+
+def _counts(items) -> dict[str, int]:
+    out: dict[str, int] = {}
+    for item in items:
+        out[item] = out.get(item, 0) + 1
+    return dict(sorted(out.items()))
+
+
+def summarise(cfg: SweepConfig, runs: list[PlannerConfig], data: dict, rows: list[list[dict]],
+              wall: float, workers: int) -> dict:
+    """The report: headline numbers of the first run, per-run aggregates, per-episode rows."""
+    aggregates = [aggregate(run, run_rows) for run, run_rows in zip(runs, rows, strict=True)]
+    flat = []
+    for run, run_rows in zip(runs, rows, strict=True):
+        for i, row in enumerate(run_rows):
+            flat.append({"planner": run.planner, "time_limit": run.time_limit, "index": i,
+                         "start_q": data["start_q"][i], "target": data["target"][i], **row})
+    primary = aggregates[0]
+    planner_settings = dataclasses.asdict(cfg.planner)
+    for key in ("planner", "time_limit"):
+        planner_settings.pop(key)
+    report = {
+        "kind": JSON_KIND,
+        "version": 1,
+        "method": "OMPL joint-space planning + IK goal (the paper's standard method)",
+        "seed": cfg.seed,
+        "num_targets": cfg.num_targets,
+        "primary": {"planner": primary["planner"], "time_limit": primary["time_limit"]},
+        "success_rate": primary["success_rate"],
+        "success_rate_untimed": primary["success_rate_untimed"],
+        "trials": primary["trials"],
+        "runs": aggregates,
+        "config": {
+            "planner": planner_settings,
+            "execution": dataclasses.asdict(cfg.baseline.execution),
+            "goal_selection": cfg.baseline.goal_selection,
+            "env": dataclasses.asdict(cfg.baseline.env),
+        },
+        "wall_clock_s": wall,
+        "workers": workers,
+        "machine": {"platform": platform.platform(), "cpu_count": os.cpu_count(),
+                    "python": platform.python_version()},
+        "rows": flat,
+    }
+    return clean_json(report)
+
+
+def markdown_table(report: dict) -> str:
+    """The runs of ``report`` as a markdown table."""
+    lines = [
+        "| planner | limit (s) | success | untimed | 10 / 20 / 40 trials | no_ik | collision "
+        "| timeout | miss | plan time median (ms) | arrival median (s) | jerk RMS median "
+        "| episodes outside allowable |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for run in report["runs"]:
+        trials = " / ".join(f"{100 * v:.1f}" for v in run["trials"].values()) or "-"
+        f = run["failures"]
+        plan_ms = run["plan_time"]["median"] * 1e3 if run["plan_time"] else math.nan
+        arrival = run["time_to_arrival"]["median"] if run["time_to_arrival"] else math.nan
+        jerk = run["jerk_rms"]["median"] if run["jerk_rms"] else math.nan
+        lines.append(
+            f"| {run['planner']} | {run['time_limit']:g} | {100 * run['success_rate']:.1f}% "
+            f"| {100 * run['success_rate_untimed']:.1f}% | {trials} | {f['no_ik']} "
+            f"| {f['collision']} | {f['planning_timeout']} | {f['execution_miss']} "
+            f"| {plan_ms:.1f} | {arrival:.2f} | {jerk:.1f} "
+            f"| {run['episodes_outside_allowable']} |")
+    return "\n".join(lines)
+
+
+def dump_report(report: dict) -> str:
+    """``report`` as strict JSON text: indented, with one line per episode row."""
+    head = {k: v for k, v in report.items() if k != "rows"}
+    text = json.dumps(head, indent=1, allow_nan=False)
+    rows = ",\n  ".join(json.dumps(row, allow_nan=False) for row in report.get("rows", []))
+    return text[:-2] + ',\n "rows": [\n  ' + rows + "\n ]\n}\n"
+
+
+# --- command line --------------------------------------------------------------------------
+def _parser() -> argparse.ArgumentParser:
+    defaults, planner_defaults = SweepConfig(), PlannerConfig()
+    exec_defaults = ExecutionConfig()
+    p = argparse.ArgumentParser(
+        prog="python -m mjx_ur5.baselines.ompl_sweep",
+        description="OMPL planning baseline on the held-out reach episodes.")
+    p.add_argument("--num-targets", type=int, default=defaults.num_targets,
+                   help="episodes of the held-out set (default %(default)s)")
+    p.add_argument("--seed", type=int, default=defaults.seed,
+                   help="held-out set seed, as eval.py's (default %(default)s)")
+    p.add_argument("--json", type=Path, required=True, help="where to write the report")
+    p.add_argument("--planner", nargs="+", action="extend", default=None,
+                   help=f"OMPL planner(s) (default RRTConnect): {', '.join(PLANNERS)}")
+    p.add_argument("--time-limit", nargs="+", action="extend", type=float, default=None,
+                   help="planning time limit(s) in seconds (default 1)")
+    p.add_argument("--workers", type=int, default=defaults.workers,
+                   help="worker processes, 0 = one per core (default)")
+    p.add_argument("--joint-bound", type=float, default=planner_defaults.joint_high[0],
+                   help="planning range [-b, b] of every joint, rad (default 2 pi, the paper's)")
+    p.add_argument("--resolution", type=float, default=planner_defaults.resolution,
+                   help="edge collision-check step in joint space, rad (default %(default)s)")
+    p.add_argument("--goals", choices=GOAL_SELECTIONS, default=BaselineConfig().goal_selection,
+                   help="'all' valid IK solutions as goals (default) or the 'nearest' one")
+    p.add_argument("--first-solution", action="store_true",
+                   help="stop optimising planners at their first exact solution")
+    p.add_argument("--max-acceleration", type=float, default=exec_defaults.max_acceleration,
+                   help="joint acceleration limit, rad/s^2 (default %(default)s)")
+    p.add_argument("--no-progress", action="store_true", help="hide the progress bar")
+    return p
+
+
+def _canonical_planners(names: list[str] | None) -> tuple[str, ...]:
+    if not names:
+        return ("RRTConnect",)
+    by_lower = {name.lower(): name for name in PLANNERS}
+    # Unknown names pass through unchanged so that SweepConfig reports them.
+    return tuple(by_lower.get(name.lower(), name) for name in names)
+
+
+def _check_writable(path: Path) -> None:
+    """Raise ValueError unless a file can be written at ``path`` (creating its folder)."""
+    if path.is_dir():
+        raise ValueError(f"--json {path} is a directory")
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        with tempfile.NamedTemporaryFile(dir=path.parent, prefix=".ompl_sweep_"):
+            pass
+    except OSError as err:
+        raise ValueError(f"cannot write --json {path}: {err.strerror or err}") from None
+
+
+def config_from_args(args: argparse.Namespace) -> SweepConfig:
+    """A validated SweepConfig from parsed arguments; ValueError on bad input."""
+    if not args.joint_bound > 0:
+        raise ValueError(f"--joint-bound must be > 0, got {args.joint_bound}")
+    planner = PlannerConfig(joint_low=(-args.joint_bound,) * 6,
+                            joint_high=(args.joint_bound,) * 6, resolution=args.resolution,
+                            first_solution=args.first_solution)
+    baseline = BaselineConfig(execution=ExecutionConfig(max_acceleration=args.max_acceleration),
+                              goal_selection=args.goals)
+    return SweepConfig(num_targets=args.num_targets, seed=args.seed,
+                       planners=_canonical_planners(args.planner),
+                       time_limits=tuple(args.time_limit or (1.0,)), workers=args.workers,
+                       planner=planner, baseline=baseline)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Command-line entry point; bad input exits with status 2 and a one-line message."""
+    parser = _parser()
+    args = parser.parse_args(argv)
+    try:
+        cfg = config_from_args(args)
+        _check_writable(args.json)
+    except ValueError as err:
+        parser.error(str(err))
+    if "SORRTstar" in cfg.planners and not cfg.planner.first_solution:
+        print("warning: SORRTstar overran a 0.5 s limit by 80 s here when optimising; "
+              "consider --first-solution", file=sys.stderr)
+    report = run_sweep(cfg, progress=not args.no_progress)
+    args.json.write_text(dump_report(report))
+    print(markdown_table(report))
+    print(f"\n{cfg.num_targets} targets x {len(report['runs'])} run(s) in "
+          f"{report['wall_clock_s']:.1f} s on {report['workers']} worker(s); "
+          f"wrote {args.json}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,177 @@
+"""The OMPL baseline on one held-out episode: IK goal, plan, time, execute, score.
+
+Failure causes, checked in this order (the first that applies names the failure):
+
+  no_ik             the target pose (tip at the target, pointing down) has no IK solution,
+                    or none inside the planner's joint bounds
+  collision         every in-bounds IK solution collides (e.g. a target below the table top),
+                    or the start does
+  planning_timeout  no exact path within the time limit (approximate paths count as this)
+  execution_miss    a path was found and run, but the tip never came within arrive_threshold
+                    within the env's episode_length (detail: 'late' if it arrives later)
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+
+import numpy as np
+
+from mjx_ur5.baselines import ik, metrics
+from mjx_ur5.baselines.collision import CollisionChecker
+from mjx_ur5.baselines.execute import ExecutionConfig, Executor, time_parameterise
+from mjx_ur5.baselines.planner import PlannerConfig, plan
+from mjx_ur5.env.config import EnvConfig
+from mjx_ur5.env.reach import load_model
+
+# The elbow cannot pass through +-pi (self-collision), so its goal copy stays on the start's turn.
+ELBOW = 2
+FAILURE_CAUSES = ("no_ik", "collision", "planning_timeout", "execution_miss")
+GOAL_SELECTIONS = ("all", "nearest")
+
+
+@dataclasses.dataclass(frozen=True)
+class BaselineConfig:
+    """What the baseline is judged on and how it turns a target into goals and motion."""
+
+    env: EnvConfig = dataclasses.field(default_factory=EnvConfig)
+    """The RL task: physics, control rate, episode length, arrival threshold, ranges."""
+    execution: ExecutionConfig = dataclasses.field(default_factory=ExecutionConfig)
+    goal_selection: str = "all"
+    """'all': every valid IK solution is a goal and the planner reaches whichever it connects
+    first (MoveIt's pose goals); 'nearest': only the one with the smallest largest joint move
+    from the start, i.e. the fastest to execute."""
+
+    def __post_init__(self) -> None:
+        if self.goal_selection not in GOAL_SELECTIONS:
+            raise ValueError(f"goal_selection must be one of {GOAL_SELECTIONS}, "
+                             f"got {self.goal_selection!r}")
+
+
+def goal_configurations(checker: CollisionChecker, target: np.ndarray, start_q: np.ndarray,
+                        planner_cfg: PlannerConfig, wrist_3: float) -> tuple[np.ndarray, dict]:
+    """Collision-free, in-bounds IK solutions (k, 6) for the tip at ``target`` pointing down.
+
+    Each solution is taken in its 2 pi-equivalent nearest to ``start_q`` within the bounds,
+    except the elbow, which keeps to the start's side of +-pi (``ik.nearest_equivalent``).
+    Wrist 3 stays at ``wrist_3``, as the yaw about the vertical is free (see ``ik``).
+    Also returns counts {'ik': raw solutions, 'in_bounds': ..., 'valid': collision-free}.
+    """
+    raw = ik.reach_down_solutions(target, wrist_3=wrist_3)
+    in_bounds = [ik.nearest_equivalent(q, start_q, planner_cfg.joint_low, planner_cfg.joint_high,
+                                       same_turn=(ELBOW,)) for q in raw]
+    in_bounds = [q for q in in_bounds if q is not None]
+    valid = [q for q in in_bounds if checker.is_valid(q)]
+    counts = {"ik": len(raw), "in_bounds": len(in_bounds), "valid": len(valid)}
+    return np.array(valid).reshape(-1, 6), counts
+
+
+def _largest_move(goals: np.ndarray, start_q: np.ndarray) -> np.ndarray:
+    return np.max(np.abs(goals - start_q), axis=1)
+
+
+class OmplBaseline:
+    """Everything one worker needs: collision scene, physics model, configs."""
+
+    def __init__(self, cfg: BaselineConfig | None = None):
+        self.cfg = cfg = cfg or BaselineConfig()
+        self.checker = CollisionChecker(cfg.env)
+        self.executor = Executor(cfg.env, load_model(cfg.env), self.checker)
+        held = dict(zip(cfg.env.held_joints, cfg.env.held_positions, strict=True))
+        self.wrist_3 = float(held.get("wrist_3", 0.0))
+        names = ("shoulder_pan", "shoulder_lift", "elbow", "wrist_1", "wrist_2", "wrist_3")
+        self.actuated_index = np.array([names.index(n) for n in cfg.env.actuated_joints])
+
+    def run_episode(self, start_q: np.ndarray, target: np.ndarray,
+                    planner_cfg: PlannerConfig) -> dict:
+        """Plan and execute one episode; a flat dict of results (JSON-ready, see FAILURE_CAUSES)."""
+        env = self.cfg.env
+        start_q = np.asarray(start_q, dtype=np.float64)
+        target = np.asarray(target, dtype=np.float64)
+        row = _empty_row()
+        t0 = time.perf_counter()
+        goals, counts = goal_configurations(self.checker, target, start_q, planner_cfg,
+                                            self.wrist_3)
+        row["ik_time"] = time.perf_counter() - t0
+        row.update(num_ik=counts["ik"], num_ik_in_bounds=counts["in_bounds"],
+                   num_goals=counts["valid"])
+        if counts["in_bounds"] == 0:
+            return _failed(row, "no_ik", "unreachable" if counts["ik"] == 0 else "out_of_bounds")
+        if not self.checker.is_valid(start_q):
+            return _failed(row, "collision", "start_in_collision")
+        if counts["valid"] == 0:
+            return _failed(row, "collision", "goal_in_collision")
+        if self.cfg.goal_selection == "nearest":
+            goals = goals[[int(np.argmin(_largest_move(goals, start_q)))]]
+
+        result = plan(self.checker, start_q, goals, planner_cfg)
+        row.update(plan_status=result.status, plan_time=result.plan_time,
+                   simplify_time=result.simplify_time, validity_checks=result.validity_checks)
+        if not result.exact:
+            return _failed(row, "planning_timeout", result.status)
+        path = result.path
+        trajectory = time_parameterise(path, self.cfg.execution)
+        row.update(path_waypoints=len(path), raw_joint_path_length=result.raw_length,
+                   joint_path_length=float(np.linalg.norm(np.diff(path, axis=0), axis=1).sum()),
+                   largest_joint_move=float(_largest_move(path[-1:], start_q)[0]),
+                   trajectory_duration=trajectory.duration, goal_q=path[-1].tolist())
+
+        max_steps = self.executor.untimed_steps(trajectory, self.cfg.execution.settle_time)
+        rollout = self.executor.run(trajectory, start_q, target, max_steps)
+        arrival = rollout.arrival_step
+        success = arrival is not None and arrival <= env.episode_length
+        # The episode the env would run: up to arrival, at most episode_length steps.
+        end = min(arrival if arrival is not None else env.episode_length, env.episode_length)
+        q, ee = rollout.q[: end + 1], rollout.end_effector[: end + 1]
+        jerk_rms, jerk_max = metrics.jerk_stats(q, env.control_dt)
+        excess_max, excess_steps = metrics.limit_excess(
+            q[1:, self.actuated_index], np.array(env.allowable_low), np.array(env.allowable_high))
+        collided = rollout.collision_step is not None and rollout.collision_step <= end
+        row.update(
+            success=success,
+            success_untimed=arrival is not None,
+            time_to_arrival=arrival * env.control_dt if success else None,
+            time_to_arrival_untimed=arrival * env.control_dt if arrival is not None else None,
+            final_distance=float(rollout.distance[min(end, len(rollout.distance) - 1)]),
+            jerk_rms=jerk_rms, jerk_max=jerk_max,
+            limit_excess_max=excess_max, limit_excess_steps=excess_steps,
+            ee_path_length=metrics.path_length(ee),
+            executed_collision=bool(collided),
+        )
+        if not success:
+            return _failed(row, "execution_miss", "late" if arrival is not None else "no_arrival")
+        return row
+
+
+def _empty_row() -> dict:
+    keys = ("ik_time", "num_ik", "num_ik_in_bounds", "num_goals", "plan_status", "plan_time",
+            "simplify_time", "validity_checks", "path_waypoints", "raw_joint_path_length",
+            "joint_path_length", "largest_joint_move", "trajectory_duration", "goal_q",
+            "time_to_arrival", "time_to_arrival_untimed", "final_distance", "jerk_rms",
+            "jerk_max", "limit_excess_max", "limit_excess_steps", "ee_path_length",
+            "executed_collision")
+    row = dict.fromkeys(keys)
+    row.update(success=False, success_untimed=False, failure=None, failure_detail=None)
+    return row
+
+
+def _failed(row: dict, cause: str, detail: str) -> dict:
+    row.update(failure=cause, failure_detail=detail)
+    return row
+
+
+def clean_json(value):
+    """``value`` with numpy scalars/arrays as Python types and NaN as None (strict JSON)."""
+    if isinstance(value, dict):
+        return {k: clean_json(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [clean_json(v) for v in value]
+    if isinstance(value, np.ndarray):
+        return clean_json(value.tolist())
+    if isinstance(value, np.generic):
+        value = value.item()
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    return value
