@@ -3,9 +3,10 @@
 Pure numpy on the arrays a rollout records, so that the planner baseline and the learned
 policy can be scored by the same definitions:
 
-  jerk_rms, jerk_max   third finite difference of the joint angles (all six joints) divided
-                       by control_dt^3; RMS over time and maximum over time of the jerk
-                       vector's Euclidean norm, rad/s^3
+  jerk_rms, jerk_max   third finite difference of the joint angles divided by control_dt^3;
+                       RMS over time and maximum over time of the jerk vector's Euclidean
+                       norm, rad/s^3 (the pipeline reports it over the actuated joints, as
+                       eval does, and over all six joints)
   limit_excess_max     largest angle by which an actuated joint left its allowable range, rad
   limit_excess_steps   control steps with some actuated joint outside its allowable range
   path_length          length of the end-effector's path, m

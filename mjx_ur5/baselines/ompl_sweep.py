@@ -179,6 +179,8 @@ def aggregate(run: PlannerConfig, rows: list[dict]) -> dict:
         "trajectory_duration": _stats([r["trajectory_duration"] for r in executed]),
         "jerk_rms": _stats([r["jerk_rms"] for r in executed]),
         "jerk_max": _stats([r["jerk_max"] for r in executed]),
+        "jerk_rms_all_joints": _stats([r["jerk_rms_all_joints"] for r in executed]),
+        "jerk_max_all_joints": _stats([r["jerk_max_all_joints"] for r in executed]),
         "limit_excess_max": _stats([r["limit_excess_max"] for r in executed]),
         "limit_excess_steps": _stats([r["limit_excess_steps"] for r in executed]),
         "episodes_outside_allowable": sum(r["limit_excess_steps"] > 0 for r in executed),

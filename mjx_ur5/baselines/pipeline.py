@@ -125,7 +125,10 @@ class OmplBaseline:
         # The episode the env would run: up to arrival, at most episode_length steps.
         end = min(arrival if arrival is not None else env.episode_length, env.episode_length)
         q, ee = rollout.q[: end + 1], rollout.end_effector[: end + 1]
-        jerk_rms, jerk_max = metrics.jerk_stats(q, env.control_dt)
+        # eval.py's definition is over the actuated joints (the RL method holds the wrists);
+        # the planner moves all six, so the whole-arm figure is kept too.
+        jerk_rms, jerk_max = metrics.jerk_stats(q[:, self.actuated_index], env.control_dt)
+        jerk_rms_all, jerk_max_all = metrics.jerk_stats(q, env.control_dt)
         excess_max, excess_steps = metrics.limit_excess(
             q[1:, self.actuated_index], np.array(env.allowable_low), np.array(env.allowable_high))
         collided = rollout.collision_step is not None and rollout.collision_step <= end
@@ -136,6 +139,7 @@ class OmplBaseline:
             time_to_arrival_untimed=arrival * env.control_dt if arrival is not None else None,
             final_distance=float(rollout.distance[min(end, len(rollout.distance) - 1)]),
             jerk_rms=jerk_rms, jerk_max=jerk_max,
+            jerk_rms_all_joints=jerk_rms_all, jerk_max_all_joints=jerk_max_all,
             limit_excess_max=excess_max, limit_excess_steps=excess_steps,
             ee_path_length=metrics.path_length(ee),
             executed_collision=bool(collided),
@@ -150,8 +154,8 @@ def _empty_row() -> dict:
             "simplify_time", "validity_checks", "path_waypoints", "raw_joint_path_length",
             "joint_path_length", "largest_joint_move", "trajectory_duration", "goal_q",
             "time_to_arrival", "time_to_arrival_untimed", "final_distance", "jerk_rms",
-            "jerk_max", "limit_excess_max", "limit_excess_steps", "ee_path_length",
-            "executed_collision")
+            "jerk_max", "jerk_rms_all_joints", "jerk_max_all_joints", "limit_excess_max",
+            "limit_excess_steps", "ee_path_length", "executed_collision")
     row = dict.fromkeys(keys)
     row.update(success=False, success_untimed=False, failure=None, failure_detail=None)
     return row
