@@ -40,9 +40,9 @@ class BaselineConfig:
     """The RL task: physics, control rate, episode length, arrival threshold, ranges."""
     execution: ExecutionConfig = dataclasses.field(default_factory=ExecutionConfig)
     goal_selection: str = "all"
-    """'all': every valid IK solution is a goal and the planner reaches whichever it connects
-    first (MoveIt's pose goals); 'nearest': only the one with the smallest largest joint move
-    from the start, i.e. the fastest to execute."""
+    """'all': every valid IK solution is a goal, nearest first, and the planner reaches
+    whichever it connects first (MoveIt's pose goals); 'nearest': only the one with the
+    smallest largest joint move from the start, i.e. the fastest to execute."""
 
     def __post_init__(self) -> None:
         if self.goal_selection not in GOAL_SELECTIONS:
@@ -57,15 +57,20 @@ def goal_configurations(checker: CollisionChecker, target: np.ndarray, start_q: 
     Each solution is taken in its 2 pi-equivalent nearest to ``start_q`` within the bounds,
     except the elbow, which keeps to the start's side of +-pi (``ik.nearest_equivalent``).
     Wrist 3 stays at ``wrist_3``, as the yaw about the vertical is free (see ``ik``).
-    Also returns counts {'ik': raw solutions, 'in_bounds': ..., 'valid': collision-free}.
+    Sorted by the largest joint move from ``start_q``, smallest first. Also returns counts
+    {'ik': raw solutions, 'in_bounds': ..., 'valid': collision-free}.
     """
     raw = ik.reach_down_solutions(target, wrist_3=wrist_3)
     in_bounds = [ik.nearest_equivalent(q, start_q, planner_cfg.joint_low, planner_cfg.joint_high,
                                        same_turn=(ELBOW,)) for q in raw]
     in_bounds = [q for q in in_bounds if q is not None]
-    valid = [q for q in in_bounds if checker.is_valid(q)]
+    valid = np.array([q for q in in_bounds if checker.is_valid(q)]).reshape(-1, 6)
     counts = {"ik": len(raw), "in_bounds": len(in_bounds), "valid": len(valid)}
-    return np.array(valid).reshape(-1, 6), counts
+    # Nearest first, as an IK seeded with the start returns them. RRTConnect roots its goal
+    # tree at the first goal and adds the others only as that tree grows, so a first goal in
+    # an isolated pocket (e.g. shoulder lift wrapped past -pi) cost up to 1 s (measured).
+    order = np.argsort(_largest_move(valid, start_q), kind="stable")
+    return valid[order], counts
 
 
 def _largest_move(goals: np.ndarray, start_q: np.ndarray) -> np.ndarray:
@@ -104,7 +109,7 @@ class OmplBaseline:
         if counts["valid"] == 0:
             return _failed(row, "collision", "goal_in_collision")
         if self.cfg.goal_selection == "nearest":
-            goals = goals[[int(np.argmin(_largest_move(goals, start_q)))]]
+            goals = goals[:1]
 
         result = plan(self.checker, start_q, goals, planner_cfg)
         row.update(plan_status=result.status, plan_time=result.plan_time,
