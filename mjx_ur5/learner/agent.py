@@ -28,10 +28,12 @@ ALGOS = ("ddpg", "td3")
 
 @dataclasses.dataclass(frozen=True)
 class LearnerConfig:
-    """Hyper-parameters of the learner (defaults: TD3 of Fujimoto et al. 2018 where it applies)."""
+    """Hyper-parameters of the learner (TD3's defaults of Fujimoto et al. 2018 where they apply)."""
 
-    algo: str = "td3"
-    """'ddpg' (Algorithm 1 of the paper) or 'td3' (twin critics, smoothing, delayed actor)."""
+    algo: str = "ddpg"
+    """'ddpg' (Algorithm 1 of the paper) or 'td3' (twin critics, smoothing, delayed actor).
+    DDPG is the default: on one H100 it reached 83% held-out success in 78 s against TD3's
+    41% (benchmarks/results/time_to_success_h100.json)."""
     actor_hidden: tuple[int, ...] = (256, 256, 256)
     """Widths of the actor's dense ReLU layers (the paper's Fig. 2 has three)."""
     critic_hidden: tuple[int, ...] = (256, 256, 256)
@@ -40,8 +42,9 @@ class LearnerConfig:
     """Adam learning rate of the actor."""
     critic_lr: float = 3e-4
     """Adam learning rate of the critic(s)."""
-    gamma: float = 0.99
-    """Discount factor."""
+    gamma: float = 0.95
+    """Discount factor (0.95 beat 0.99 on one H100: 83% against 48% held-out success after
+    about 80 s, benchmarks/results/time_to_success_h100.json)."""
     tau: float = 0.005
     """Polyak rate of the target networks."""
     target_noise: float = 0.2

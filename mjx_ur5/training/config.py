@@ -133,15 +133,19 @@ def _build(cls, values: dict[str, Any]):
     return cls(**kwargs)
 
 
-# Defaults chosen per backend from measurements (README, "Training defaults").
+# Defaults chosen per backend from measurements (README, "Training defaults"). The CPU preset
+# buys gradient updates (the CPU's bottleneck) with narrower networks; the GPU preset fills an
+# H100 with 4,096 envs and batch 4,096 at 4 updates per batched env step.
 CPU_DEFAULTS: dict[str, dict[str, Any]] = {
-    "train": {},
-    "learner": {},
+    "train": {"num_envs": 64, "batch_size": 256, "updates_per_step": 1.0,
+              "total_env_steps": 6_000_000, "time_limit_minutes": 14.0,
+              "eval_every": 500_000, "checkpoint_every": 1_000_000, "num_eval_targets": 100},
+    "learner": {"actor_hidden": (128, 128, 128), "critic_hidden": (128, 128, 128)},
 }
 GPU_DEFAULTS: dict[str, dict[str, Any]] = {
-    "train": {"num_envs": 4096, "batch_size": 4096, "total_env_steps": 50_000_000,
-              "num_eval_targets": 1000, "eval_every": 5_000_000,
-              "checkpoint_every": 25_000_000},
+    "train": {"num_envs": 4096, "batch_size": 4096, "updates_per_step": 4.0,
+              "total_env_steps": 100_000_000, "num_eval_targets": 1000,
+              "eval_every": 2_000_000, "checkpoint_every": 20_000_000},
     "learner": {},
 }
 
