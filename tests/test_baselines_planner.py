@@ -5,7 +5,14 @@ import pytest
 
 from mjx_ur5.baselines.collision import CollisionChecker, densify
 from mjx_ur5.baselines.pipeline import BaselineConfig, OmplBaseline, goal_configurations
-from mjx_ur5.baselines.planner import PLANNERS, PlannerConfig, make_setup, make_state, plan
+from mjx_ur5.baselines.planner import (
+    PLANNERS,
+    PlannerConfig,
+    make_setup,
+    make_state,
+    path_error,
+    plan,
+)
 
 HOME = np.array([0.0, -np.pi / 2, np.pi / 2, -np.pi / 2, -np.pi / 2, 0.0])
 DENSE_STEP = 0.001  # rad: 10x finer than the planner's edge resolution
@@ -97,13 +104,28 @@ def test_free_space_queries_solve_and_pass_dense_recheck(checker):
         assert checker.first_collision(densify(path, DENSE_STEP)) is None
 
 
-@pytest.mark.parametrize("name", ["RRTstar", "BITstar", "PRM", "PRMstar", "AORRTC", "KPIECE1"])
+@pytest.mark.parametrize("name", ["RRTstar", "BITstar", "PRM", "PRMstar", "KPIECE1"])
 def test_other_planners_can_be_selected(checker, name):
     start, goals = _target_queries(checker, 1, seed=3)[0]
     result = plan(checker, start, goals, PlannerConfig(planner=name, time_limit=0.3,
                                                         first_solution=True))
     assert result.exact, result.status
     assert checker.first_collision(densify(result.path, DENSE_STEP)) is None
+
+
+def test_malformed_exact_paths_are_rejected(checker):
+    start, goals = _target_queries(checker, 1, seed=3)[0]
+    assert path_error(np.array([start, goals[0]]), start, goals) is None
+    assert "begin" in path_error(np.array([goals[0], goals[0]]), start, goals)
+    assert "end" in path_error(np.array([start, start + 0.1]), start, goals)
+    assert "1 state" in path_error(start[None], start, goals)
+    # AORRTC of the 2.0.1 wheel leaves an "exact" zero-length path; whatever it returns, only
+    # a path from the start to a goal may count.
+    result = plan(checker, start, goals, PlannerConfig(planner="AORRTC", time_limit=0.3))
+    if result.exact:
+        assert path_error(result.path, start, goals) is None
+    else:
+        assert result.path is None and result.error
 
 
 def test_unknown_planner_is_rejected():

@@ -35,7 +35,7 @@ from mjx_ur5.baselines.pipeline import (
     OmplBaseline,
     clean_json,
 )
-from mjx_ur5.baselines.planner import PLANNERS, PlannerConfig
+from mjx_ur5.baselines.planner import PLANNER_WARNINGS, PLANNERS, PlannerConfig
 
 TRIAL_COUNTS = (10, 20, 40)  # the paper's Table 1 columns
 JSON_KIND = "ompl_sweep"
@@ -341,9 +341,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         _check_writable(args.json)
     except ValueError as err:
         parser.error(str(err))
-    if "SORRTstar" in cfg.planners and not cfg.planner.first_solution:
-        print("warning: SORRTstar overran a 0.5 s limit by 80 s here when optimising; "
-              "consider --first-solution", file=sys.stderr)
+    for name in cfg.planners:
+        if name in PLANNER_WARNINGS and not (name == "SORRTstar" and cfg.planner.first_solution):
+            print(f"warning: {PLANNER_WARNINGS[name]}", file=sys.stderr)
     report = run_sweep(cfg, progress=not args.no_progress)
     args.json.write_text(dump_report(report))
     print(markdown_table(report))

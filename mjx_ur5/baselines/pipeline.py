@@ -6,7 +6,8 @@ Failure causes, checked in this order (the first that applies names the failure)
                     or none inside the planner's joint bounds
   collision         every in-bounds IK solution collides (e.g. a target below the table top),
                     or the start does
-  planning_timeout  no exact path within the time limit (approximate paths count as this)
+  planning_timeout  no exact path within the time limit (approximate paths count as this, and
+                    so does a planner's malformed "exact" path; the detail says which)
   execution_miss    a path was found and run, but the tip never came within arrive_threshold
                     within the env's episode_length (detail: 'late' if it arrives later)
 """
@@ -115,7 +116,7 @@ class OmplBaseline:
         row.update(plan_status=result.status, plan_time=result.plan_time,
                    simplify_time=result.simplify_time, validity_checks=result.validity_checks)
         if not result.exact:
-            return _failed(row, "planning_timeout", result.status)
+            return _failed(row, "planning_timeout", result.error or result.status)
         path = result.path
         trajectory = time_parameterise(path, self.cfg.execution)
         row.update(path_waypoints=len(path), raw_joint_path_length=result.raw_length,

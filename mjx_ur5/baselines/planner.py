@@ -34,6 +34,13 @@ PLANNERS = {name: getattr(og, name) for name in PLANNER_NAMES if hasattr(og, nam
 # them the query is posed in reverse (IK solutions as starts, the start as the one goal) and
 # the path is turned round afterwards.
 REVERSED_QUERY_PLANNERS = ("PRM", "PRMstar")
+# Planners of the 2.0.1 wheel that misbehave here (measured), for the command line to warn of.
+PLANNER_WARNINGS = {
+    "AORRTC": "AORRTC returns a zero-length path with status 'Invalid goal' in this OMPL wheel, "
+              "even on an empty 2-D problem; every query counts as a planning failure",
+    "SORRTstar": "SORRTstar overran a 0.5 s limit by 80 s here when optimising; "
+                 "consider --first-solution",
+}
 # The paper's joint range for the standard method (section 4.2): [-2 pi, 2 pi] on every joint.
 PAPER_JOINT_BOUND = 2.0 * math.pi
 
@@ -88,6 +95,7 @@ class PlanResult:
     simplify_time: float    # seconds in simplifySolution()
     raw_length: float       # joint-space length of the unsimplified path (nan if none)
     validity_checks: int    # collision checks made during solve and simplification
+    error: str | None = None  # why an exact-looking path was rejected (a planner fault)
 
 
 def make_state(space: ob.RealVectorStateSpace, q: np.ndarray):
@@ -164,7 +172,7 @@ def plan(checker: CollisionChecker, start: np.ndarray, goals: np.ndarray,
     plan_time = time.perf_counter() - t0
     # bool(status) is True for an approximate path too: only an exact one is a solution.
     exact = bool(setup.haveExactSolutionPath())
-    path, raw_length, simplify_time = None, math.nan, 0.0
+    path, raw_length, simplify_time, error = None, math.nan, 0.0, None
     if exact:
         raw_length = setup.getSolutionPath().length()
         if cfg.simplify:
@@ -174,6 +182,28 @@ def plan(checker: CollisionChecker, start: np.ndarray, goals: np.ndarray,
         path = path_array(setup.getSolutionPath())
         if reverse:
             path = path[::-1].copy()
+        # AORRTC in the 2.0.1 wheel reports 'Invalid goal' yet leaves an "exact" path of zero
+        # length (the goal twice), even on an empty 2-D problem: trust neither alone.
+        if status.getStatus() != ob.PlannerStatus.EXACT_SOLUTION:
+            error = f"{status.asString()} with an exact path"
+        else:
+            error = path_error(path, start, goals)
+        if error is not None:
+            exact, path = False, None
     return PlanResult(exact=exact, status=status.asString(), path=path, plan_time=plan_time,
                       simplify_time=simplify_time, raw_length=raw_length,
-                      validity_checks=checker.num_checks - checks_before)
+                      validity_checks=checker.num_checks - checks_before, error=error)
+
+
+def path_error(path: np.ndarray, start: np.ndarray, goals: np.ndarray,
+               tolerance: float = 1e-9) -> str | None:
+    """Why ``path`` (n, 6) is not a motion from ``start`` (6,) to one of ``goals`` (k, 6), or
+    None if it is one."""
+    path = np.asarray(path, dtype=np.float64).reshape(-1, 6)
+    if len(path) < 2:
+        return f"path of {len(path)} state(s)"
+    if np.abs(path[0] - start).max() > tolerance:
+        return "path does not begin at the start"
+    if np.abs(np.asarray(goals).reshape(-1, 6) - path[-1]).max(axis=1).min() > tolerance:
+        return "path does not end at a goal"
+    return None
