@@ -1,0 +1,85 @@
+"""Session fixtures: each environment is built, and each of its functions jit-compiled, once.
+
+Compilation dominates the cost of these tests on a 2-core CPU (~7 s for a single-env step,
+~25 s for a batched reset + step), so every test shares the same few compiled functions, with
+the same shapes, and the batched rollouts that several tests inspect are run once per session.
+"""
+
+from __future__ import annotations
+
+import jax
+import numpy as np
+import pytest
+from support import (
+    NUM_ENVS,
+    ROLLOUT_STEPS,
+    Batch,
+    CountingJit,
+    HeldRandomPolicy,
+    IKPolicy,
+    rollout,
+)
+
+from mjx_ur5.env import make_env
+
+
+@pytest.fixture(scope="session")
+def env():
+    """The default environment ('absolute' actions)."""
+    return make_env()
+
+
+@pytest.fixture(scope="session")
+def reset(env):
+    """``jax.jit(env.reset)`` of one environment, counting its traces."""
+    return CountingJit(env.reset)
+
+
+@pytest.fixture(scope="session")
+def step(env):
+    """``jax.jit(env.step)`` of one environment, counting its traces."""
+    return CountingJit(env.step)
+
+
+@pytest.fixture(scope="session")
+def batch(env):
+    """NUM_ENVS default environments behind AutoResetVmap."""
+    return Batch.of(env, NUM_ENVS)
+
+
+@pytest.fixture(scope="session")
+def delta_batch():
+    """NUM_ENVS 'delta'-mode environments behind AutoResetVmap."""
+    return Batch.of(make_env(action_mode="delta"), NUM_ENVS)
+
+
+@pytest.fixture(scope="session", params=["absolute", "delta"])
+def random_rollout(request):
+    """Held random actions in both action modes, NUM_ENVS x ROLLOUT_STEPS."""
+    b = request.getfixturevalue("batch" if request.param == "absolute" else "delta_batch")
+    policy = HeldRandomPolicy(NUM_ENVS, b.env.action_size, seed=11)
+    return b, rollout(b, jax.random.PRNGKey(11), policy, ROLLOUT_STEPS)
+
+
+@pytest.fixture(scope="session")
+def constant_rollout(batch):
+    """Constant absolute actions: +1 in the first quarter of the envs, -1 in the second, a
+    random constant in [-1, 1]^4 in the other half."""
+    actions = np.random.default_rng(5).uniform(-1.0, 1.0, (NUM_ENVS, batch.env.action_size))
+    quarter = NUM_ENVS // 4
+    actions[:quarter], actions[quarter:2 * quarter] = 1.0, -1.0
+    return rollout(batch, jax.random.PRNGKey(5), lambda t, s: actions, ROLLOUT_STEPS)
+
+
+@pytest.fixture(scope="session")
+def ik_rollout(batch):
+    """Every episode driven to its target by the IK solution: staggered terminations."""
+    return rollout(batch, jax.random.PRNGKey(3), IKPolicy(batch.env.cfg, NUM_ENVS),
+                   ROLLOUT_STEPS)
+
+
+@pytest.fixture(scope="session")
+def still_rollout(delta_batch):
+    """Zero 'delta' actions: every arm holds its start, every episode runs to its time limit."""
+    actions = np.zeros((NUM_ENVS, delta_batch.env.action_size))
+    return rollout(delta_batch, jax.random.PRNGKey(7), lambda t, s: actions, ROLLOUT_STEPS)
