@@ -34,6 +34,7 @@ PLANNERS = {name: getattr(og, name) for name in PLANNER_NAMES if hasattr(og, nam
 # them the query is posed in reverse (IK solutions as starts, the start as the one goal) and
 # the path is turned round afterwards.
 REVERSED_QUERY_PLANNERS = ("PRM", "PRMstar")
+SIMPLIFY_ROUNDS = 5
 # Planners of the 2.0.1 wheel that misbehave here (measured), for the command line to warn of.
 PLANNER_WARNINGS = {
     "AORRTC": "AORRTC returns a zero-length path with status 'Invalid goal' in this OMPL wheel, "
@@ -65,8 +66,7 @@ class PlannerConfig:
     root-sum-square of its distances to the six axes, < 1.6 m, times the step); OMPL's
     default would be ~0.3 rad."""
     simplify: bool = True
-    """Shortcut and reduce the path with OMPL's ``simplifySolution`` (no time cap: it stops
-    when no shortcut is left, typically 10-60 ms here)."""
+    """Shorten the path with OMPL's ``PathSimplifier`` (``simplify_path``)."""
     first_solution: bool = False
     """Stop optimising planners at their first exact solution instead of the time limit."""
 
@@ -111,6 +111,24 @@ def path_array(path: og.PathGeometric) -> np.ndarray:
     """The states of an OMPL path as an array (n, 6)."""
     return np.array([[path.getState(k)[i] for i in range(6)]
                      for k in range(path.getStateCount())], dtype=np.float64)
+
+
+def simplify_path(si: ob.SpaceInformation, path: og.PathGeometric) -> None:
+    """Shorten ``path`` in place: OMPL's reduceVertices, partialShortcutPath and
+    collapseCloseVertices, repeated until nothing changes (at most SIMPLIFY_ROUNDS).
+
+    Not ``SimpleSetup.simplifySolution()`` (simplifyMax): on the same 80 raw RRTConnect paths
+    of held-out episodes it ended 35% longer in joint space (2.34 vs 1.74 rad; its goal
+    switching moved the end to farther IK solutions) and took 25x longer (18 vs 0.7 ms).
+    Every shortcut is checked with the space's motion validator, so the result stays valid.
+    """
+    simplifier = og.PathSimplifier(si)
+    for _ in range(SIMPLIFY_ROUNDS):
+        changed = simplifier.reduceVertices(path)
+        changed |= simplifier.partialShortcutPath(path)
+        changed |= simplifier.collapseCloseVertices(path)
+        if not changed or path.getStateCount() <= 2:
+            break
 
 
 def make_setup(checker: CollisionChecker, cfg: PlannerConfig) -> og.SimpleSetup:
@@ -177,7 +195,7 @@ def plan(checker: CollisionChecker, start: np.ndarray, goals: np.ndarray,
         raw_length = setup.getSolutionPath().length()
         if cfg.simplify:
             t1 = time.perf_counter()
-            setup.simplifySolution()
+            simplify_path(si, setup.getSolutionPath())
             simplify_time = time.perf_counter() - t1
         path = path_array(setup.getSolutionPath())
         if reverse:
