@@ -45,7 +45,8 @@ JSON_KIND = "ompl_sweep"
 class SweepConfig:
     """One sweep: which episodes, which planners and limits, how many processes."""
 
-    num_targets: int = 40
+    num_targets: int = 1000
+    """Episodes of the held-out set (eval.py's default too, so --compare pairs them)."""
     seed: int = 0
     planners: tuple[str, ...] = ("RRTConnect",)
     time_limits: tuple[float, ...] = (1.0,)
@@ -242,18 +243,19 @@ def markdown_table(report: dict) -> str:
         "| episodes outside allowable |",
         "|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
+    def median(stat: dict | None, scale: float, spec: str) -> str:
+        return format(stat["median"] * scale, spec) if stat else "-"
+
     for run in report["runs"]:
         trials = " / ".join(f"{100 * v:.1f}" for v in run["trials"].values()) or "-"
         f = run["failures"]
-        plan_ms = run["plan_time"]["median"] * 1e3 if run["plan_time"] else math.nan
-        arrival = run["time_to_arrival"]["median"] if run["time_to_arrival"] else math.nan
-        jerk = run["jerk_rms"]["median"] if run["jerk_rms"] else math.nan
         lines.append(
             f"| {run['planner']} | {run['time_limit']:g} | {100 * run['success_rate']:.1f}% "
             f"| {100 * run['success_rate_untimed']:.1f}% | {trials} | {f['no_ik']} "
             f"| {f['collision']} | {f['planning_timeout']} | {f['execution_miss']} "
-            f"| {plan_ms:.1f} | {arrival:.2f} | {jerk:.1f} "
-            f"| {run['episodes_outside_allowable']} |")
+            f"| {median(run['plan_time'], 1e3, '.1f')} "
+            f"| {median(run['time_to_arrival'], 1.0, '.2f')} "
+            f"| {median(run['jerk_rms'], 1.0, '.1f')} | {run['episodes_outside_allowable']} |")
     return "\n".join(lines)
 
 
