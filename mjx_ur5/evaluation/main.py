@@ -1,0 +1,163 @@
+"""Entry point of ``eval.py``: checkpoint -> one batched rollout -> report, tables, pictures.
+
+    python eval.py --checkpoint RUN_DIR_OR_STEP_DIR [--num-targets 1000] [--seed 0]
+        [--trials 10 20 40] [--json PATH] [--render DIR] [--compare OMPL_JSON ...]
+        [--extra-eval OTHER_EVAL_JSON ...]
+
+The environment is the one the checkpoint was trained in, rebuilt from its saved
+configuration; no flag changes it. Bad input exits with status 2 and one line on stderr.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from collections.abc import Callable, Sequence
+from pathlib import Path
+
+import jax
+
+from mjx_ur5.checkpoints import CheckpointError
+from mjx_ur5.env.reach import make_env
+from mjx_ur5.evaluation import render as rendering
+from mjx_ur5.evaluation.evaluate import checkpoint_actor, evaluate
+from mjx_ur5.evaluation.policy import load_policy
+from mjx_ur5.evaluation.report import (
+    KIND,
+    OMPL_KIND,
+    ReportError,
+    build_report,
+    check_comparable,
+    check_targets,
+    check_writable,
+    default_trials,
+    dumps,
+    markdown_comparison,
+    read_json,
+    text_summary,
+)
+
+PROG = "eval.py"
+RENDER_EPISODES = 4  # filmstrips: two episodes in each half plane
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse that reports bad flags in one line (status 2) instead of usage + error."""
+
+    def error(self, message: str):
+        self.exit(2, f"{self.prog}: error: {message} (see --help)\n")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = _Parser(prog=PROG, description=(
+        "Evaluate a DDPG/TD3 checkpoint on a held-out target set: success (Wilson 95% "
+        "intervals), time to arrival, final position and orientation error, joint jerk, "
+        "end-effector path and joint-limit compliance, in one batched deterministic rollout."))
+    p.add_argument("--checkpoint", required=True, type=Path,
+                   help="run directory (its latest checkpoint), its checkpoints/ folder, or "
+                        "one checkpoint step directory")
+    p.add_argument("--num-targets", type=int, default=1000,
+                   help="episodes of the held-out set (default %(default)s)")
+    p.add_argument("--seed", type=int, default=0,
+                   help="held-out set seed, as the OMPL sweep's (default %(default)s)")
+    p.add_argument("--trials", type=int, nargs="+", default=None,
+                   help="also report success over the first k targets for each k "
+                        "(default: those of 10 20 40 the set has, the paper's Table 1)")
+    p.add_argument("--json", type=Path, default=None, help="write the report here")
+    p.add_argument("--render", type=Path, default=None, metavar="DIR",
+                   help="write PNG filmstrips and a GIF of episodes from both half planes")
+    p.add_argument("--compare", type=Path, action="append", default=[], metavar="OMPL_JSON",
+                   help="an OMPL sweep report on the same held-out set: print Table 1 with "
+                        "it (repeatable)")
+    p.add_argument("--extra-eval", type=Path, action="append", default=[],
+                   metavar="EVAL_JSON",
+                   help="another eval.py --json report on the same set, e.g. DDPG beside "
+                        "TD3, added to the comparison (repeatable)")
+    return p
+
+
+def main(argv: Sequence[str] | None = None, log: Callable[[str], None] = print) -> int:
+    """Run ``eval.py`` with ``argv``; returns the exit status (errors exit via SystemExit 2)."""
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return _run(args, log)
+    except (CheckpointError, ReportError, rendering.RenderError) as err:
+        parser.exit(2, f"{PROG}: error: {_one_line(err)}\n")
+
+
+def _one_line(err: Exception, limit: int = 400) -> str:
+    """``err``'s message on one line, cut at ``limit`` characters (Orbax's run to pages)."""
+    text = " ".join(str(err).split())
+    return text if len(text) <= limit else text[: limit - 3] + "..."
+
+
+def _check_flags(args: argparse.Namespace) -> tuple[int, ...]:
+    """The trial counts to report; ReportError for flag values that cannot work."""
+    n = args.num_targets
+    if n < 1:
+        raise ReportError(f"--num-targets must be >= 1, got {n}")
+    if args.trials is None:
+        trials = default_trials(n)
+    else:
+        bad = [k for k in args.trials if not 1 <= k <= n]
+        if bad:
+            raise ReportError(f"--trials {' '.join(map(str, bad))}: each must lie in [1, "
+                              f"--num-targets = {n}]")
+        trials = tuple(sorted(set(args.trials)))
+    if args.json is not None:
+        check_writable(args.json)
+    if args.render is not None:
+        check_writable(args.render / "filmstrips.png", "--render")
+    return trials
+
+
+def _run(args: argparse.Namespace, log: Callable[[str], None]) -> int:
+    trials = _check_flags(args)
+    policy = load_policy(args.checkpoint)
+    env_cfg = policy.config.env
+    log(f"restored the {policy.algo.upper()} policy of {policy.path}")
+    others = []
+    for kind, flag, paths in ((OMPL_KIND, "--compare", args.compare),
+                              (KIND, "--extra-eval", args.extra_eval)):
+        for path in paths:
+            blob = check_comparable(read_json(path, flag), path, kind, args.seed,
+                                    args.num_targets, env_cfg)
+            others.append((kind, flag, path, blob))
+    if args.render is not None:
+        rendering.check_gl()  # fail before the rollout, not after it
+
+    env = make_env(env_cfg)
+    act, params = checkpoint_actor(policy)
+    evaluation = evaluate(env, act, params, args.seed, args.num_targets, log=log)
+    report = build_report(
+        evaluation, env_cfg, trials, policy.algo,
+        source={"checkpoint": str(policy.path), "run_dir": str(policy.run_dir),
+                "step": policy.step},
+        config=policy.config.to_json(), backend=jax.default_backend())
+    if args.json is not None:
+        args.json.write_text(dumps(report))
+    log("")
+    log(text_summary(report))
+    if args.json is not None:
+        log(f"\nwrote {args.json}")
+
+    if others:
+        for _, flag, path, blob in others:
+            check_targets(blob, path, evaluation.trajectory.target, flag)
+        log("")
+        log(markdown_comparison(report, [b for k, _, _, b in others if k == OMPL_KIND],
+                                [b for k, _, _, b in others if k == KIND]))
+    if args.render is not None:
+        m = evaluation.per_episode
+        clips = rendering.make_clips(env_cfg, evaluation.trajectory, m["success"],
+                                     m["final_distance"], RENDER_EPISODES)
+        written = rendering.render(env_cfg, clips, args.render)
+        log(f"\nrendered episodes {', '.join(str(c.index) for c in clips)} "
+            f"({', '.join(c.half_plane for c in clips)} half planes): "
+            + ", ".join(str(p) for p in written))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

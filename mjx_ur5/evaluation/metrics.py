@@ -1,0 +1,189 @@
+"""Per-episode metrics of recorded rollouts and their aggregates: pure numpy.
+
+Arrays follow ``Trajectory``: time first, then episodes. An episode of ``steps`` control
+steps has the ``steps + 1`` samples ``x[0..steps]`` (start included); samples past its end
+repeat the last state and are ignored.
+
+  success                 arrival within ``arrive_threshold`` (the episode terminates there)
+  steps_to_arrival        control steps to arrival (successes only); seconds = steps * dt
+  final_distance          |goal - end effector| at the end of the episode, m
+  final_orientation       |o_e - o_d| at the end (0: tool straight down, 2: straight up), and
+                          the angle between tool axis and down, 2 asin(|o_e - o_d| / 2)
+  jerk_rms, jerk_max      third finite difference of the executed actuated joint angles over
+                          dt^3; RMS over time and maximum over time of the jerk vector's
+                          Euclidean norm, rad/s^3 (the OMPL baseline's definition)
+  limit_excess_max        largest angle by which an actuated joint left its allowable range, rad
+  limit_excess_steps      samples with some actuated joint outside its allowable range
+  ee_path_length          length of the end effector's path, m
+  success intervals       Wilson score interval (95% by default)
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+
+import numpy as np
+
+Z_95 = 1.959963984540054  # two-sided 95% quantile of the standard normal
+
+
+def wilson_interval(successes: int, trials: int, z: float = Z_95) -> tuple[float, float]:
+    """Wilson score interval (low, high) of a success rate ``successes / trials``.
+
+    Unlike the normal approximation it stays inside [0, 1] and is not empty at 0 or n
+    successes (Wilson 1927; Brown, Cai & DasGupta 2001 recommend it for small n).
+    """
+    if trials < 1:
+        raise ValueError(f"trials must be >= 1, got {trials}")
+    if not 0 <= successes <= trials:
+        raise ValueError(f"successes must lie in [0, {trials}], got {successes}")
+    p = successes / trials
+    z2 = z * z
+    centre = (p + z2 / (2 * trials)) / (1 + z2 / trials)
+    half = z / (1 + z2 / trials) * math.sqrt(p * (1 - p) / trials + z2 / (4 * trials**2))
+    # Exact at the ends, where rounding could leave 1e-17 outside [0, 1].
+    low = 0.0 if successes == 0 else max(0.0, centre - half)
+    high = 1.0 if successes == trials else min(1.0, centre + half)
+    return low, high
+
+
+def orientation_angle(orientation_error: np.ndarray) -> np.ndarray:
+    """Angle (rad) between the tool axis and straight down, from |o_e - o_d| of unit vectors."""
+    return 2.0 * np.arcsin(np.clip(np.asarray(orientation_error, np.float64) / 2.0, 0.0, 1.0))
+
+
+def jerk(q: np.ndarray, dt: float) -> np.ndarray:
+    """Joint jerk of ``q`` (k, ...) sampled every ``dt``: shape (k - 3, ...), rad/s^3.
+
+    ``out[i] = (q[i+3] - 3 q[i+2] + 3 q[i+1] - q[i]) / dt^3``, exact for cubic motion.
+    """
+    q = np.asarray(q, np.float64)
+    if len(q) < 4:
+        return np.zeros((0, *q.shape[1:]))
+    return np.diff(q, n=3, axis=0) / dt**3
+
+
+def alive_samples(num_samples: int, steps: np.ndarray) -> np.ndarray:
+    """Mask (num_samples, B): sample t of episode b belongs to it (t <= steps[b])."""
+    return np.arange(num_samples)[:, None] <= np.asarray(steps)[None, :]
+
+
+def jerk_stats(q: np.ndarray, steps: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
+    """(RMS, max) over each episode's time of the jerk norm; ``q`` (T + 1, B, n).
+
+    Episode b uses the jerks of its samples ``q[0..steps[b]]``; fewer than four samples
+    give (0, 0).
+    """
+    steps = np.asarray(steps, np.int64)
+    norms = np.linalg.norm(jerk(q, dt), axis=-1)                 # (T - 2, B)
+    # Jerk i uses samples i..i+3, so it is alive when i + 3 <= steps.
+    mask = alive_samples(len(norms), steps - 3)
+    count = mask.sum(0)
+    sq = np.where(mask, norms**2, 0.0).sum(0)
+    rms = np.sqrt(np.divide(sq, count, out=np.zeros_like(sq), where=count > 0))
+    peak = np.where(mask, norms, 0.0).max(0, initial=0.0)
+    return rms, peak
+
+
+def limit_excess(q: np.ndarray, steps: np.ndarray, low: Sequence[float],
+                 high: Sequence[float]) -> tuple[np.ndarray, np.ndarray]:
+    """(largest excess in rad, samples outside) per episode of ``q`` (T + 1, B, n).
+
+    Bounds are compared in ``q``'s precision, i.e. as the environment stores them: a joint
+    held exactly at a float32 bound is inside, whatever the float64 value of pi.
+    """
+    q = np.asarray(q)
+    low, high = np.asarray(low, q.dtype), np.asarray(high, q.dtype)
+    excess = np.maximum(np.maximum(low - q, q - high), 0).astype(np.float64).max(-1)  # (T+1, B)
+    excess = np.where(alive_samples(len(excess), steps), excess, 0.0)
+    return excess.max(0), (excess > 0).sum(0)
+
+
+def path_length(points: np.ndarray, steps: np.ndarray) -> np.ndarray:
+    """Length (m) of the polyline points[0..steps[b], b] of each episode; ``points`` (T+1, B, 3)."""
+    segments = np.linalg.norm(np.diff(np.asarray(points, np.float64), axis=0), axis=-1)
+    return np.where(alive_samples(len(segments), np.asarray(steps) - 1), segments, 0.0).sum(0)
+
+
+def at_step(x: np.ndarray, steps: np.ndarray) -> np.ndarray:
+    """``x[steps[b], b, ...]`` for every episode b; ``x`` (T + 1, B, ...)."""
+    x = np.asarray(x)
+    return x[np.asarray(steps, np.int64), np.arange(x.shape[1])]
+
+
+def episode_metrics(traj, env_cfg) -> dict[str, np.ndarray]:
+    """Per-episode metrics (each (B,)) of a ``Trajectory`` of episodes of ``env_cfg``.
+
+    ``steps_to_arrival`` and ``time_to_arrival`` are NaN where the episode did not arrive.
+    """
+    steps = np.asarray(traj.steps).astype(np.int64)
+    success = np.asarray(traj.success) > 0.5
+    dt = env_cfg.control_dt
+    q = np.asarray(traj.joint_angles)
+    jerk_rms, jerk_max = jerk_stats(q, steps, dt)
+    excess_max, excess_steps = limit_excess(q, steps, env_cfg.allowable_low,
+                                            env_cfg.allowable_high)
+    final_orientation = at_step(traj.orientation_error, steps).astype(np.float64)
+    return {
+        "success": success,
+        "steps": steps,
+        "steps_to_arrival": np.where(success, steps, np.nan),
+        "time_to_arrival": np.where(success, steps * dt, np.nan),
+        "initial_distance": np.asarray(traj.distance[0], np.float64),
+        "final_distance": at_step(traj.distance, steps).astype(np.float64),
+        "final_orientation_error": final_orientation,
+        "final_orientation_angle_deg": np.degrees(orientation_angle(final_orientation)),
+        "jerk_rms": jerk_rms,
+        "jerk_max": jerk_max,
+        "limit_excess_max": excess_max,
+        "limit_excess_steps": excess_steps,
+        "limit_stops": np.asarray(traj.limit_stops).astype(np.int64),
+        "ee_path_length": path_length(traj.end_effector, steps),
+    }
+
+
+def stats(values: np.ndarray) -> dict[str, float] | None:
+    """{'mean', 'median', 'p95', 'max'} of the finite ``values``; None if there are none."""
+    values = np.asarray(values, np.float64)
+    values = values[np.isfinite(values)]
+    if values.size == 0:
+        return None
+    return {"mean": float(values.mean()), "median": float(np.median(values)),
+            "p95": float(np.percentile(values, 95)), "max": float(values.max())}
+
+
+def success_summary(success: np.ndarray) -> dict:
+    """{'rate', 'successes', 'trials', 'ci95': [low, high]} of a boolean vector."""
+    success = np.asarray(success, bool)
+    k, n = int(success.sum()), int(success.size)
+    return {"rate": k / n, "successes": k, "trials": n, "ci95": list(wilson_interval(k, n))}
+
+
+def trial_summaries(success: np.ndarray, trials: Sequence[int]) -> dict[str, dict]:
+    """``success_summary`` of the first k episodes for each k of ``trials`` (Table 1's columns)."""
+    success = np.asarray(success, bool)
+    for k in trials:
+        if not 1 <= k <= len(success):
+            raise ValueError(f"trials {k} must lie in [1, {len(success)}] (the target count)")
+    return {str(k): success_summary(success[:k]) for k in trials}
+
+
+def aggregate(per_episode: dict[str, np.ndarray]) -> dict:
+    """Aggregate metrics of ``episode_metrics`` output, with the OMPL sweep's key names."""
+    m = per_episode
+    return {
+        "steps_to_arrival": stats(m["steps_to_arrival"]),
+        "time_to_arrival": stats(m["time_to_arrival"]),
+        "final_distance": stats(m["final_distance"]),
+        "final_orientation_error": stats(m["final_orientation_error"]),
+        "final_orientation_angle_deg": stats(m["final_orientation_angle_deg"]),
+        "jerk_rms": stats(m["jerk_rms"]),
+        "jerk_max": stats(m["jerk_max"]),
+        "limit_excess_max": stats(m["limit_excess_max"]),
+        "limit_excess_steps": stats(m["limit_excess_steps"]),
+        "episodes_outside_allowable": int((m["limit_excess_steps"] > 0).sum()),
+        "limit_stops": int(m["limit_stops"].sum()),
+        "episodes_with_limit_stops": int((m["limit_stops"] > 0).sum()),
+        "ee_path_length": stats(m["ee_path_length"]),
+    }

@@ -1,0 +1,358 @@
+"""The evaluation report: JSON, a readable summary, and the Table 1 comparison with OMPL.
+
+The JSON (``kind: "mjx_ur5_eval"``) shares its headline fields with the OMPL sweep's
+(``kind: "ompl_sweep"``): ``seed``, ``num_targets``, ``success_rate`` (0-1), ``trials``
+({"10": rate, ...}) and per-episode ``rows``; aggregate metrics use the sweep's key names
+(``time_to_arrival``, ``jerk_rms``, ``limit_excess_max``, ``ee_path_length``, ...), each a
+{mean, median, p95, max} dict.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import tempfile
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from mjx_ur5.env.config import EnvConfig
+from mjx_ur5.evaluation.evaluate import Evaluation
+from mjx_ur5.evaluation.metrics import aggregate, success_summary, trial_summaries, wilson_interval
+
+KIND = "mjx_ur5_eval"
+VERSION = 1
+OMPL_KIND = "ompl_sweep"
+TABLE_1_TRIALS = (10, 20, 40)
+# Settings that decide success; two reports compare only if they agree on them.
+JUDGING_FIELDS = ("control_dt", "episode_length", "arrive_threshold")
+TARGET_TOLERANCE = 1e-4  # m; held-out targets agree to float32 rounding across backends
+
+
+class ReportError(ValueError):
+    """A comparison file that cannot be compared with this evaluation."""
+
+
+def default_trials(num_targets: int) -> tuple[int, ...]:
+    """Table 1's trial counts (10, 20, 40) that a set of ``num_targets`` has."""
+    return tuple(k for k in TABLE_1_TRIALS if k <= num_targets)
+
+
+# --- the report ------------------------------------------------------------------------------
+def build_report(evaluation: Evaluation, env_cfg: EnvConfig, trials: Sequence[int], algo: str,
+                 source: dict[str, Any], config: dict | None = None,
+                 backend: str | None = None) -> dict:
+    """The JSON-ready report of ``evaluation``.
+
+    ``source`` says what was evaluated (checkpoint path, run dir and step for a checkpoint);
+    ``config`` is the run configuration saved with it.
+    """
+    m = evaluation.per_episode
+    traj = evaluation.trajectory
+    overall = success_summary(m["success"])
+    by_trials = trial_summaries(m["success"], trials)
+    rows = []
+    targets = np.asarray(traj.target)
+    start_q = np.asarray(traj.joint_angles[0])
+    for i in range(evaluation.num_targets):
+        row = {"index": i, "target": targets[i], "start_q": start_q[i]}
+        row.update({name: values[i] for name, values in m.items()})
+        rows.append(row)
+    report = {
+        "kind": KIND,
+        "version": VERSION,
+        "algo": algo,
+        **source,
+        "seed": evaluation.seed,
+        "num_targets": evaluation.num_targets,
+        "success_rate": overall["rate"],
+        "successes": overall["successes"],
+        "success_ci95": overall["ci95"],
+        "trials": {k: v["rate"] for k, v in by_trials.items()},
+        "trials_ci95": {k: v["ci95"] for k, v in by_trials.items()},
+        "metrics": aggregate(m),
+        "env": {"control_dt": env_cfg.control_dt, "episode_length": env_cfg.episode_length,
+                "arrive_threshold": env_cfg.arrive_threshold,
+                "actuated_joints": env_cfg.actuated_joints,
+                "allowable_low": env_cfg.allowable_low,
+                "allowable_high": env_cfg.allowable_high},
+        "timing": {"compile_s": evaluation.compile_seconds,
+                   "rollout_s": evaluation.rollout_seconds, "backend": backend},
+        "config": config,
+        "rows": rows,
+    }
+    return clean_json(report)
+
+
+def clean_json(value: Any) -> Any:
+    """``value`` with numpy types as Python ones and NaN/inf as None (strict JSON)."""
+    if isinstance(value, dict):
+        return {str(k): clean_json(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [clean_json(v) for v in value]
+    if isinstance(value, np.ndarray):
+        return clean_json(value.tolist())
+    if isinstance(value, np.generic):
+        value = value.item()
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    return value
+
+
+def dumps(report: dict) -> str:
+    """``report`` as strict JSON: indented, one line per episode row."""
+    head = json.dumps({k: v for k, v in report.items() if k != "rows"}, indent=1,
+                      allow_nan=False)
+    rows = ",\n  ".join(json.dumps(row, allow_nan=False) for row in report.get("rows", []))
+    return head[:-2] + ',\n "rows": [\n  ' + rows + "\n ]\n}\n"
+
+
+def check_writable(path: Path, flag: str = "--json") -> None:
+    """ReportError unless a file can be written at ``path`` (its folder is created)."""
+    if path.is_dir():
+        raise ReportError(f"{flag} {path} is a directory")
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        with tempfile.NamedTemporaryFile(dir=path.parent, prefix=".mjx_ur5_eval_"):
+            pass
+    except OSError as err:
+        raise ReportError(f"cannot write {flag} {path}: {err.strerror or err}") from None
+
+
+def _fmt(value: float | None, spec: str, scale: float = 1.0) -> str:
+    if value is None:
+        return "-"
+    return format(value if scale == 1.0 else scale * value, spec)
+
+
+def text_summary(report: dict) -> str:
+    """A readable summary of ``report`` for the terminal."""
+    m = report["metrics"]
+    lines = [
+        f"{report['algo'].upper()} checkpoint {report.get('checkpoint') or '-'} "
+        f"({report.get('step') or 0:,} env steps)",
+        f"held-out set: seed {report['seed']}, {report['num_targets']} targets | "
+        f"rollout {report['timing']['rollout_s']:.1f} s, compile "
+        f"{report['timing']['compile_s']:.1f} s ({report['timing']['backend']})",
+        "",
+        f"success            {_rate_cell(report['success_rate'], report['success_ci95'])} %  "
+        f"({report['successes']}/{report['num_targets']}, Wilson 95%)",
+    ]
+    for k, rate in report["trials"].items():
+        lines.append(f"  first {k:>4} trials  {_rate_cell(rate, report['trials_ci95'][k])} %")
+    lines += ["", f"{'':32}{'mean':>10}{'median':>10}{'p95':>10}{'max':>10}"]
+    table = (("time to arrival (s)", "time_to_arrival", 1.0, ".2f"),
+             ("steps to arrival", "steps_to_arrival", 1.0, ".0f"),
+             ("final position error (mm)", "final_distance", 1e3, ".1f"),
+             ("final orientation error (deg)", "final_orientation_angle_deg", 1.0, ".2f"),
+             ("joint jerk RMS (rad/s^3)", "jerk_rms", 1.0, ".1f"),
+             ("joint jerk max (rad/s^3)", "jerk_max", 1.0, ".1f"),
+             ("end-effector path (m)", "ee_path_length", 1.0, ".3f"),
+             ("limit excess max (rad)", "limit_excess_max", 1.0, ".3g"))
+    for label, key, scale, spec in table:
+        s = m[key]
+        cells = "".join(f"{_fmt(s and s[q], spec, scale):>10}"
+                        for q in ("mean", "median", "p95", "max"))
+        lines.append(f"{label:32}{cells}")
+    lines += ["", f"joint limits: {m['episodes_outside_allowable']}/{report['num_targets']} "
+              f"episodes ever outside the allowable ranges; hard stop acted "
+              f"{m['limit_stops']} times in {m['episodes_with_limit_stops']} episodes"]
+    return "\n".join(lines)
+
+
+def _rate_cell(rate: float, ci: Sequence[float] | None) -> str:
+    if rate is None:
+        return "-"
+    if ci is None:
+        return f"{100 * rate:.1f}"
+    return f"{100 * rate:5.1f} [{100 * ci[0]:.1f}, {100 * ci[1]:.1f}]"
+
+
+# --- comparison files ------------------------------------------------------------------------
+def read_json(path: str | Path, flag: str) -> dict:
+    """The JSON object in ``path``; ReportError naming ``flag`` if unreadable."""
+    try:
+        blob = json.loads(Path(path).read_text())
+    except OSError as err:
+        raise ReportError(f"cannot read {flag} {path}: {err.strerror or err}") from None
+    except (json.JSONDecodeError, UnicodeDecodeError) as err:
+        raise ReportError(f"{flag} {path} is not JSON: {err}") from None
+    if not isinstance(blob, dict):
+        raise ReportError(f"{flag} {path} is not a JSON object")
+    return blob
+
+
+def check_comparable(blob: dict, path: str | Path, kind: str, seed: int, num_targets: int,
+                     env_cfg: EnvConfig) -> dict:
+    """``blob`` if it is a ``kind`` report on the same held-out set and success criterion."""
+    flag = "--compare" if kind == OMPL_KIND else "--extra-eval"
+    if blob.get("kind") != kind:
+        hint = {OMPL_KIND: "pass OMPL sweeps with --compare",
+                KIND: "pass other evaluations with --extra-eval"}.get(blob.get("kind"), "")
+        raise ReportError(f"{flag} {path} has kind {blob.get('kind')!r}, expected {kind!r}"
+                          + (f"; {hint}" if hint else ""))
+    for field in ("seed", "num_targets", "success_rate"):
+        if field not in blob:
+            raise ReportError(f"{flag} {path} lacks the field {field!r}")
+    if blob["seed"] != seed or blob["num_targets"] != num_targets:
+        raise ReportError(f"{flag} {path} is on seed {blob['seed']} with {blob['num_targets']} "
+                          f"targets, this evaluation on seed {seed} with {num_targets}: run "
+                          f"both on the same held-out set (--seed, --num-targets)")
+    theirs = (blob.get("config") or {}).get("env") or blob.get("env") or {}
+    differ = [f for f in JUDGING_FIELDS if f in theirs and theirs[f] != getattr(env_cfg, f)]
+    if differ:
+        raise ReportError(f"{flag} {path} judges success differently: "
+                          + ", ".join(f"{f} {theirs[f]} vs {getattr(env_cfg, f)}"
+                                      for f in differ))
+    return blob
+
+
+def check_targets(blob: dict, path: str | Path, targets: np.ndarray, flag: str) -> None:
+    """ReportError if ``blob``'s rows name targets other than ``targets`` (num_targets, 3)."""
+    for row in blob.get("rows") or []:
+        i, target = row.get("index"), row.get("target")
+        if not isinstance(i, int) or target is None or not 0 <= i < len(targets):
+            continue
+        if not np.allclose(target, targets[i], atol=TARGET_TOLERANCE):
+            raise ReportError(f"{flag} {path} faced other targets (episode {i}: {target} vs "
+                              f"{np.round(targets[i], 5).tolist()}): its environment's target "
+                              f"or start distribution differs from this checkpoint's")
+
+
+# --- Table 1 ---------------------------------------------------------------------------------
+@dataclasses.dataclass
+class MethodRow:
+    """One method's line of the comparison tables; None where the source has no value."""
+
+    label: str
+    num_targets: int
+    success_rate: float
+    trials: dict[str, float | None]
+    time_to_arrival: float | None = None   # medians
+    jerk_rms: float | None = None
+    jerk_max: float | None = None
+    ee_path_length: float | None = None
+    episodes_outside_allowable: int | None = None
+    limit_excess_max: float | None = None  # largest over episodes
+    limit_stops: int | None = None
+
+
+def _median_of(rows: list[dict], key: str) -> float | None:
+    values = [r[key] for r in rows if isinstance(r.get(key), (int, float))]
+    return float(np.median(values)) if values else None
+
+
+def _stat(summary: dict, key: str, q: str) -> float | None:
+    value = summary.get(key)
+    return value.get(q) if isinstance(value, dict) else None
+
+
+def _trials_from_rows(rows: list[dict], trials: Sequence[str]) -> dict[str, float | None]:
+    ordered = sorted((r for r in rows if isinstance(r.get("index"), int)),
+                     key=lambda r: r["index"])
+    success = [bool(r.get("success")) for r in ordered]
+    return {k: (float(np.mean(success[: int(k)])) if len(success) >= int(k) else None)
+            for k in trials}
+
+
+def _summary_row(label: str, summary: dict, rows: list[dict], num_targets: int,
+                 trials: Sequence[str]) -> MethodRow:
+    """A MethodRow from an aggregate ``summary`` (either report's), filling gaps from rows."""
+    from_rows = _trials_from_rows(rows, trials) if rows else {}
+    have = summary.get("trials") or {}
+    row = MethodRow(label=label, num_targets=num_targets,
+                    success_rate=summary["success_rate"],
+                    trials={k: have.get(k, from_rows.get(k)) for k in trials})
+    for key in ("time_to_arrival", "jerk_rms", "jerk_max", "ee_path_length"):
+        value = _stat(summary, key, "median")
+        setattr(row, key, value if value is not None else _median_of(rows, key))
+    excess = _stat(summary, "limit_excess_max", "max")
+    outside = summary.get("episodes_outside_allowable")
+    executed = [r for r in rows if isinstance(r.get("limit_excess_steps"), (int, float))]
+    if outside is None and executed:
+        outside = sum(r["limit_excess_steps"] > 0 for r in executed)
+    if excess is None and executed:
+        excess = max(float(r.get("limit_excess_max") or 0.0) for r in executed)
+    row.episodes_outside_allowable, row.limit_excess_max = outside, excess
+    row.limit_stops = summary.get("limit_stops")
+    return row
+
+
+def ompl_rows(blob: dict, trials: Sequence[str]) -> list[MethodRow]:
+    """One MethodRow per run (planner x time limit) of an OMPL sweep, its primary run first."""
+    rows = blob.get("rows") or []
+    runs = blob.get("runs") or []
+    if not runs:
+        primary = blob.get("primary") or {}
+        name = " ".join(str(v) for v in (primary.get("planner"),
+                                          _seconds(primary.get("time_limit"))) if v)
+        return [_summary_row(f"OMPL {name}".strip(), blob, rows, blob["num_targets"], trials)]
+    out = []
+    for run in runs:
+        mine = [r for r in rows if r.get("planner", run.get("planner")) == run.get("planner")
+                and r.get("time_limit", run.get("time_limit")) == run.get("time_limit")]
+        label = f"OMPL {run.get('planner', '')} {_seconds(run.get('time_limit')) or ''}".strip()
+        out.append(_summary_row(label, run, mine, run.get("num_targets", blob["num_targets"]),
+                                trials))
+    return out
+
+
+def eval_row(report: dict, trials: Sequence[str]) -> MethodRow:
+    """The MethodRow of an mjx_ur5 evaluation report."""
+    step = report.get("step")
+    label = str(report.get("algo", "?")).upper() + (f" ({step:,} env steps)" if step else "")
+    summary = {**report.get("metrics", {}), "success_rate": report["success_rate"],
+               "trials": report.get("trials", {})}
+    return _summary_row(label, summary, report.get("rows") or [], report["num_targets"], trials)
+
+
+def _seconds(value) -> str | None:
+    return f"{value:g} s" if isinstance(value, (int, float)) else None
+
+
+def _rate_with_interval(rate: float | None, n: int) -> str:
+    if rate is None:
+        return "-"
+    low, high = wilson_interval(int(round(rate * n)), n)
+    return f"{100 * rate:.1f} [{100 * low:.1f}, {100 * high:.1f}]"
+
+
+def markdown_comparison(report: dict, ompl: Sequence[dict] = (),
+                        extra: Sequence[dict] = ()) -> str:
+    """Table 1 of the paper (success over the first 10 / 20 / 40 trials and the whole set,
+    Wilson 95% intervals) and a smoothness / joint-limit table, in markdown.
+
+    Rows: the OMPL runs, then this evaluation, then ``extra`` evaluations (e.g. DDPG beside
+    TD3), in the order given.
+    """
+    trials = list(report["trials"])
+    n = report["num_targets"]
+    methods = [row for blob in ompl for row in ompl_rows(blob, trials)]
+    methods += [eval_row(r, trials) for r in (report, *extra)]
+    head = ["Method", *(f"{k} trials" for k in trials), f"{n} targets"]
+    lines = [f"Success rate (%) on the held-out set (seed {report['seed']}; Wilson 95% "
+             f"intervals in brackets)", "", _md_row(head), _md_row(["---"] * len(head))]
+    for row in methods:
+        cells = [_rate_with_interval(row.trials.get(k), int(k)) for k in trials]
+        lines.append(_md_row([row.label, *cells,
+                              _rate_with_interval(row.success_rate, row.num_targets)]))
+    head = ["Method", "arrival time (s)", "jerk RMS (rad/s^3)", "jerk max (rad/s^3)",
+            "EE path (m)", "episodes outside allowable", "max limit excess (rad)",
+            "hard-stop activations"]
+    lines += ["", "Smoothness and joint limits (medians over episodes; arrival time over "
+              "arrivals; jerk: third finite difference of the executed joint angles / dt^3)",
+              "", _md_row(head), _md_row(["---"] * len(head))]
+    for row in methods:
+        lines.append(_md_row([
+            row.label, _fmt(row.time_to_arrival, ".2f"), _fmt(row.jerk_rms, ".1f"),
+            _fmt(row.jerk_max, ".1f"), _fmt(row.ee_path_length, ".3f"),
+            _fmt(row.episodes_outside_allowable, "d"), _fmt(row.limit_excess_max, ".3g"),
+            _fmt(row.limit_stops, "d")]))
+    return "\n".join(lines)
+
+
+def _md_row(cells: Sequence[str]) -> str:
+    return "| " + " | ".join(cells) + " |"
