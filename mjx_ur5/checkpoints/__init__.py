@@ -133,7 +133,9 @@ def locate(path: str | Path) -> tuple[Path, int]:
     if not ckpt_dir.is_dir():
         raise CheckpointError(f"{path} is not an mjx_ur5 run directory (no {CHECKPOINT_DIRNAME}/"
                               f" inside); pass a run directory or a checkpoint step directory")
-    steps = sorted(int(p.name) for p in ckpt_dir.iterdir() if p.is_dir() and p.name.isdigit())
+    # A step folder without all its items is an unfinished or damaged save: skip it.
+    steps = sorted(int(p.name) for p in ckpt_dir.iterdir() if p.is_dir() and p.name.isdigit()
+                   and all((p / item).exists() for item in ITEMS))
     if not steps:
         raise CheckpointError(f"{ckpt_dir} holds no finished checkpoint")
     return path, steps[-1]
