@@ -33,9 +33,9 @@ from mjx_ur5.baselines.pipeline import (
     GOAL_SELECTIONS,
     BaselineConfig,
     OmplBaseline,
-    clean_json,
 )
 from mjx_ur5.baselines.planner import PLANNER_WARNINGS, PLANNERS, PlannerConfig
+from mjx_ur5.jsonutil import clean_json
 
 TRIAL_COUNTS = (10, 20, 40)  # the paper's Table 1 columns
 JSON_KIND = "ompl_sweep"

@@ -15,7 +15,6 @@ Failure causes, checked in this order (the first that applies names the failure)
 from __future__ import annotations
 
 import dataclasses
-import math
 import time
 
 import numpy as np
@@ -172,16 +171,3 @@ def _failed(row: dict, cause: str, detail: str) -> dict:
     return row
 
 
-def clean_json(value):
-    """``value`` with numpy scalars/arrays as Python types and NaN as None (strict JSON)."""
-    if isinstance(value, dict):
-        return {k: clean_json(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [clean_json(v) for v in value]
-    if isinstance(value, np.ndarray):
-        return clean_json(value.tolist())
-    if isinstance(value, np.generic):
-        value = value.item()
-    if isinstance(value, float) and not math.isfinite(value):
-        return None
-    return value

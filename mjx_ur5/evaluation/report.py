@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import math
 import tempfile
 from collections.abc import Sequence
 from pathlib import Path
@@ -22,6 +21,7 @@ import numpy as np
 from mjx_ur5.env.config import EnvConfig
 from mjx_ur5.evaluation.evaluate import Evaluation
 from mjx_ur5.evaluation.metrics import aggregate, success_summary, trial_summaries, wilson_interval
+from mjx_ur5.jsonutil import clean_json
 
 KIND = "mjx_ur5_eval"
 VERSION = 1
@@ -85,21 +85,6 @@ def build_report(evaluation: Evaluation, env_cfg: EnvConfig, trials: Sequence[in
         "rows": rows,
     }
     return clean_json(report)
-
-
-def clean_json(value: Any) -> Any:
-    """``value`` with numpy types as Python ones and NaN/inf as None (strict JSON)."""
-    if isinstance(value, dict):
-        return {str(k): clean_json(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [clean_json(v) for v in value]
-    if isinstance(value, np.ndarray):
-        return clean_json(value.tolist())
-    if isinstance(value, np.generic):
-        value = value.item()
-    if isinstance(value, float) and not math.isfinite(value):
-        return None
-    return value
 
 
 def dumps(report: dict) -> str:
