@@ -1,0 +1,48 @@
+"""benchmarks/peers.py without training: the jax shim, the Brax adapter, the evaluator hook.
+
+No compilation of the env here (a batched reset + step costs ~25-60 s on the 2-core CPU); the
+adapter's reset/step run in every benchmark run. Run with ``python -m pytest`` from the
+repository root, which puts ``benchmarks`` on the path.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from benchmarks import _brax_compat, peers
+
+
+def test_device_put_replicated_shim_layout():
+    tree = {"w": jnp.arange(3.0), "count": 0}
+    out = _brax_compat.device_put_replicated(tree, jax.local_devices()[:1])
+    assert out["w"].shape == (1, 3) and out["count"].shape == (1,)
+    # What Brax's _unpmap reads back.
+    np.testing.assert_array_equal(out["w"].addressable_shards[0].data.squeeze(0), tree["w"])
+    _brax_compat.install()
+    assert callable(jax.device_put_replicated)
+
+
+def test_adapter_refuses_what_it_does_not_honour(env):
+    wrap = peers.wrap_for_brax(env, 2)
+    with pytest.raises(ValueError):
+        wrap(env, episode_length=1000)
+    with pytest.raises(ValueError):
+        wrap(env, episode_length=env.cfg.episode_length, action_repeat=2)
+    with pytest.raises(ValueError):
+        wrap(env).reset(jax.random.PRNGKey(0))   # Brax passes one key per env
+
+
+def test_evaluator_hook_is_scoped_and_deterministic_only(env):
+    from brax.training import acting
+
+    original = acting.Evaluator
+    keys = peers.target_set_keys(1000, 2)
+    with peers.held_out_evaluation(env, keys):
+        assert acting.Evaluator is not original
+        with pytest.raises(ValueError):
+            acting.Evaluator(None, lambda params: None, num_eval_envs=1, episode_length=200,
+                             action_repeat=1, key=None)
+    assert acting.Evaluator is original
