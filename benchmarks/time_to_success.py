@@ -27,10 +27,12 @@ from pathlib import Path
 import jax
 
 import mjx_ur5  # noqa: F401  (XLA flag before JAX starts)
-from benchmarks.train_sps import device_info, versions
-from mjx_ur5.cli import build_parser, config_from_args
-from mjx_ur5.training.records import read_metrics
-from mjx_ur5.training.run import train
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # run as a script: find benchmarks/
+from benchmarks.train_sps import device_info, versions  # noqa: E402
+from mjx_ur5.cli import build_parser, config_from_args  # noqa: E402
+from mjx_ur5.training.records import read_metrics  # noqa: E402
+from mjx_ur5.training.run import train  # noqa: E402
 
 THRESHOLDS = (0.9, 0.95, 0.99)
 
