@@ -133,12 +133,19 @@ def locate(path: str | Path) -> tuple[Path, int]:
     if not ckpt_dir.is_dir():
         raise CheckpointError(f"{path} is not an mjx_ur5 run directory (no {CHECKPOINT_DIRNAME}/"
                               f" inside); pass a run directory or a checkpoint step directory")
-    # A step folder without all its items is an unfinished or damaged save: skip it.
-    steps = sorted(int(p.name) for p in ckpt_dir.iterdir() if p.is_dir() and p.name.isdigit()
-                   and all((p / item).exists() for item in ITEMS))
-    if not steps:
-        raise CheckpointError(f"{ckpt_dir} holds no finished checkpoint")
-    return path, steps[-1]
+    # A step folder without all its items is an unfinished or damaged save: fall back to the
+    # newest complete one, and name what is missing when none is complete.
+    folders = sorted((p for p in ckpt_dir.iterdir() if p.is_dir() and p.name.isdigit()),
+                     key=lambda p: int(p.name))
+    complete = [p for p in folders if all((p / item).exists() for item in ITEMS)]
+    if complete:
+        return path, int(complete[-1].name)
+    if folders:
+        if not (folders[-1] / "config").exists():
+            raise CheckpointError(f"checkpoint {folders[-1]} has no saved configuration; it was "
+                                  f"not written by mjx_ur5 or is partial")
+        _check_complete(folders[-1], ITEMS)
+    raise CheckpointError(f"{ckpt_dir} holds no finished checkpoint")
 
 
 def flatten(tree: Any) -> dict[str, Any]:
