@@ -3,9 +3,10 @@
 Compilation dominates on a 2-core CPU (tens of seconds per iteration or evaluator), so every
 test here shares one configuration, parsed from the same flags the CLI smoke run is given,
 and a persistent XLA cache shared with the subprocesses: the iteration and the evaluator
-compile once for the whole module. Episodes last 5 steps and a generous arrival threshold
-makes about half of them end by arrival, so that one short run holds both terminations and
-truncations.
+compile once for the whole module (the resumed run once more: restored arrays are committed
+to the device, which changes the lowered program). Episodes last 5 steps and a generous
+arrival threshold ends many of them by arrival, so that one short run holds both
+terminations and truncations.
 """
 
 from __future__ import annotations
