@@ -3,8 +3,10 @@
     python benchmarks/report.py benchmarks/results/env_sps_cpu.json [more.json ...]
     python benchmarks/report.py --readme benchmarks/README.md
 
-Each results file names its benchmark (``"benchmark": "env_sps"``); ``RENDERERS`` maps that name
-to a function ``document -> markdown``. A new benchmark adds its renderer there. With
+Each results file names its benchmark (``"benchmark": "env_sps"``, or ``"kind": "ompl_sweep"``
+in the OMPL sweep's report); ``RENDERERS`` maps that name to a function ``document ->
+markdown``: env_sps, env_overhead, train_sps, time_to_success, peers and ompl_sweep. A new
+benchmark adds its renderer there. Renderers leave out what an older file does not record. With
 ``--readme``, every block of the README between
 
     <!-- report: results/NAME.json -->
@@ -47,19 +49,39 @@ def xla_flags(value: str | None) -> str:
     return f"XLA_FLAGS=`{value}`" if value else "XLA_FLAGS empty"
 
 
+def where(device: dict[str, Any]) -> str:
+    """The device of a results file in words: the GPU's kind, or the CPU model and cores."""
+    platform = device.get("platform", "unknown platform")
+    if platform != "cpu":
+        return f"{device.get('device_kind', 'unknown device')} ({platform})"
+    cores = f", {device['cpu_cores']} cores" if device.get("cpu_cores") else ""
+    return f"{device.get('cpu_model', 'CPU')}{cores} (cpu)"
+
+
 def run_line(document: dict[str, Any]) -> str:
-    """One line naming where and with what a results file was made."""
-    device, versions = document["device"], document["versions"]
-    packages = ", ".join(f"{name} {version}" for name, version in versions.items())
-    where = device["device_kind"]
-    if device["platform"] == "cpu":
-        where = f"{device['cpu_model']}, {device['cpu_cores']} cores"
+    """One line naming where and with what a results file was made.
+
+    Older files lack some keys (``cpu_cores``, ``xla_flags``, ``source``); what a file does not
+    record is left out rather than guessed (a missing ``xla_flags`` is not "unset").
+    """
+    versions = document.get("versions") or {}
+    parts = [where(document.get("device") or {})]
+    if versions:
+        parts.append(", ".join(f"{name} {version}" for name, version in versions.items()))
+    if "xla_flags" in document:
+        parts.append(xla_flags(document["xla_flags"]))
     source = document.get("source") or {}
-    commit = f"commit {source['commit'][:7]}; " if source.get("commit") else ""
-    if source.get("env_code_modified"):
-        commit = commit[:-2] + " with local changes to the env; "
-    return (f"{where} ({device['platform']}); {packages}; "
-            f"{xla_flags(document.get('xla_flags'))}; {commit}{document.get('timestamp', '')}")
+    if source.get("commit"):
+        changes = " with local changes to the env" if source.get("env_code_modified") else ""
+        parts.append(f"commit {source['commit'][:7]}{changes}")
+    if document.get("timestamp"):
+        parts.append(document["timestamp"])
+    return "; ".join(parts)
+
+
+def note(document: dict[str, Any]) -> list[str]:
+    """The document's free-text ``note`` as a markdown paragraph, if it has one."""
+    return [f"\nNote: {document['note']}"] if document.get("note") else []
 
 
 def rate_basis(document: dict[str, Any]) -> str:
@@ -149,16 +171,239 @@ def render_env_overhead(document: dict[str, Any]) -> str:
     return "\n".join([run_line(document) + "\n", markdown_table(header, rows)])
 
 
+def render_train_sps(document: dict[str, Any]) -> str:
+    """Table of ``benchmarks/train_sps.py``: the fused iteration's env steps/s and updates/s."""
+    rows = []
+    for row in document["results"]:
+        update_ms = row.get("update_ms")
+        rows.append([
+            row["algo"].upper(), f"{row['num_envs']:,}", f"{row['batch_size']:,}",
+            row.get("hidden", "-"),
+            f"{row.get('steps_per_iteration', '-')} / {row.get('updates_per_iteration', '-')}",
+            count(row["env_steps_per_s"]), count(row["updates_per_s"]),
+            "-" if update_ms is None else f"{update_ms:.2f}",
+            f"{row['iteration_ms']:.1f}" if "iteration_ms" in row else "-",
+            f"{row['compile_s']:.1f}" if "compile_s" in row else "-",
+        ])
+    iterations = (document.get("settings") or {}).get("iterations")
+    timed = f"{iterations} timed iterations after one warm-up" if iterations else "timed"
+    return "\n".join([
+        run_line(document) + "\n",
+        f"Rates of the jit'd training iteration ({timed}), compilation not included; "
+        f"ms / update is an iteration's time less an env-only iteration's, per update.\n",
+        markdown_table(["algo", "envs", "batch", "hidden", "env steps / updates per iteration",
+                        "env steps/s", "updates/s", "ms / update", "iteration ms",
+                        "compile s"], rows, align="l" + "r" * 9),
+        *note(document),
+    ])
+
+
+DEFAULT_THRESHOLDS = ("0.9", "0.95", "0.99")
+
+
+def threshold_keys(results: Sequence[dict[str, Any]]) -> list[str]:
+    """The success thresholds the results were judged at, lowest first."""
+    keys = {key for result in results for key in result.get("thresholds") or {}}
+    return sorted(keys, key=float) if keys else list(DEFAULT_THRESHOLDS)
+
+
+def first_reach(result: dict[str, Any], threshold: str) -> dict[str, Any] | None:
+    """``{"wall_s", "env_steps"}`` when held-out success first reached ``threshold``, or None.
+
+    Read from the result's ``thresholds``; a file without that key gets it from its curve.
+    """
+    thresholds = result.get("thresholds") or {}
+    if threshold in thresholds:
+        return thresholds[threshold]
+    hit = next((point for point in result.get("curve") or [] if point[2] >= float(threshold)),
+               None)
+    return None if hit is None else {"wall_s": hit[0], "env_steps": hit[1]}
+
+
+def best_success(result: dict[str, Any]) -> float | None:
+    """The highest held-out success rate of a result's curve and its final evaluation."""
+    rates = [point[2] for point in result.get("curve") or []]
+    if result.get("final_success_rate") is not None:
+        rates.append(result["final_success_rate"])
+    return max(rates) if rates else None
+
+
+def reach_cell(result: dict[str, Any], threshold: str) -> str:
+    """'wall s / env steps' of a threshold's first crossing, or 'not reached (best X%)'."""
+    hit = first_reach(result, threshold)
+    if hit is None:
+        best = best_success(result)
+        return "not reached" if best is None else f"not reached (best {best:.1%})"
+    steps = f" / {hit['env_steps']:,}" if hit.get("env_steps") is not None else ""
+    return f"{hit['wall_s']:.0f} s{steps}"
+
+
+def sentence(clauses: Sequence[str]) -> str:
+    """Clauses joined by semicolons, as one sentence (only its first letter raised)."""
+    text = "; ".join(clauses)
+    return text[:1].upper() + text[1:] + "."
+
+
+def percent(rate: float | None) -> str:
+    """A success rate as a percentage with one decimal, '-' when missing."""
+    return "-" if rate is None else f"{rate:.1%}"
+
+
+def seconds(value: float | None) -> str:
+    """Seconds without decimals, '-' when missing."""
+    return "-" if value is None else f"{value:.0f}"
+
+
+def threshold_header(keys: Sequence[str]) -> list[str]:
+    """One column title per threshold."""
+    return [f"{float(key):.0%} at (s / env steps)" for key in keys]
+
+
+def render_time_to_success(document: dict[str, Any]) -> str:
+    """Table of ``benchmarks/time_to_success.py``: wall-clock to 90 / 95 / 99% success."""
+    results = document["results"]
+    keys = threshold_keys(results)
+    rows = []
+    for result in results:
+        rows.append([
+            result["trainer"], seconds(result.get("compile_s")), seconds(result.get("wall_s")),
+            f"{result['env_steps']:,}" if "env_steps" in result else "-",
+            percent(result.get("final_success_rate")),
+            *[reach_cell(result, key) for key in keys],
+        ])
+    limit = document.get("minutes")
+    targets = sorted({r["num_eval_targets"] for r in results if r.get("num_eval_targets")})
+    about = ["wall s counts from before compilation, so it includes compile s"]
+    if limit:
+        about.insert(0, f"{limit:g}-minute limit per trainer")
+    if targets:
+        about.append(f"held-out success on {' / '.join(f'{n:,}' for n in targets)} targets")
+    flags = [f"`{r['trainer']}`: `{' '.join(r['flags'])}`" for r in results if r.get("flags")]
+    parts = [
+        run_line(document) + "\n",
+        sentence(about) + "\n",
+        markdown_table(["trainer", "compile s", "wall s", "env steps", "final success",
+                        *threshold_header(keys)], rows),
+    ]
+    if flags:
+        parts.append("\ntrain.py flags: " + "; ".join(flags))
+    return "\n".join(parts + note(document))
+
+
+def trainer_name(result: dict[str, Any]) -> str:
+    """A result's trainer: its own name, or Brax's algorithm in capitals."""
+    return result.get("trainer") or f"Brax {result['algo'].upper()}"
+
+
+def render_peers(document: dict[str, Any]) -> str:
+    """Table of ``benchmarks/peers.py``: Brax's PPO and SAC (and any of ours) against time."""
+    results = document["results"]
+    keys = threshold_keys(results)
+    rows = []
+    for result in results:
+        startup = result.get("compile_s", (result.get("calibration") or {}).get("startup_s"))
+        wall = seconds(result.get("wall_s"))
+        if result.get("eval_s") is not None:
+            wall += f" ({result['eval_s']:.0f})"
+        rows.append([
+            trainer_name(result),
+            f"{(result.get('settings') or {}).get('num_envs', '-'):,}",
+            seconds(startup), wall,
+            f"{result['env_steps']:,}" if "env_steps" in result else "-",
+            percent(result.get("final_success_rate")),
+            *[reach_cell(result, key) for key in keys],
+            result.get("stopped", "-"),
+        ])
+    about = []
+    if document.get("minutes"):
+        about.append(f"{document['minutes']:g} minutes per trainer")
+    if document.get("eval_targets"):
+        seed = f" (seed {document['eval_seed']})" if "eval_seed" in document else ""
+        about.append(f"{document['eval_targets']:,} held-out targets{seed}")
+    about.append("start-up s: compile s, or for Brax the calibration run's start-up (compile, "
+                 "prefill, first evaluation)")
+    return "\n".join([
+        run_line(document) + "\n",
+        sentence(about) + "\n",
+        markdown_table(["trainer", "envs", "start-up s", "wall s (eval s)", "env steps",
+                        "final success", *threshold_header(keys), "stopped by"], rows,
+                       align="l" + "r" * (len(keys) + 6)),
+        *note(document),
+    ])
+
+
+def success_with_interval(run: dict[str, Any]) -> str:
+    """The success rate, with its 95% interval in brackets where the file records one."""
+    interval = run.get("success_ci95") or run.get("ci95")
+    if not interval:
+        return percent(run.get("success_rate"))
+    low, high = interval
+    return f"{percent(run.get('success_rate'))} [{100 * low:.1f}, {100 * high:.1f}]"
+
+
+def render_ompl_sweep(document: dict[str, Any]) -> str:
+    """Table of ``mjx_ur5.baselines.ompl_sweep``: the planning baseline's success per run."""
+    runs = document.get("runs") or [{**(document.get("primary") or {}), **document}]
+    trial_counts = sorted({k for run in runs for k in run.get("trials") or {}}, key=int)
+    rows = []
+    for run in runs:
+        trials = run.get("trials") or {}
+        failures = run.get("failures") or {}
+        median = {name: (run.get(name) or {}).get("median")
+                  for name in ("plan_time", "time_to_arrival")}
+        rows.append([
+            run.get("planner", "-"),
+            f"{run['time_limit']:g}" if "time_limit" in run else "-",
+            f"{run.get('num_targets', document.get('num_targets', 0)):,}",
+            success_with_interval(run), percent(run.get("success_rate_untimed")),
+            " / ".join(percent(trials.get(k)) for k in trial_counts) or "-",
+            " / ".join(str(failures.get(cause, "-")) for cause in
+                       ("no_ik", "collision", "planning_timeout", "execution_miss")),
+            "-" if median["plan_time"] is None else f"{1e3 * median['plan_time']:.1f}",
+            "-" if median["time_to_arrival"] is None else f"{median['time_to_arrival']:.2f}",
+        ])
+    machine = document.get("machine") or {}
+    line = [document.get("method", "OMPL baseline")]
+    if "num_targets" in document:
+        seed = f", seed {document['seed']}" if "seed" in document else ""
+        line.append(f"{document['num_targets']:,} held-out targets{seed}")
+    if "wall_clock_s" in document:
+        workers = f" on {document['workers']} worker(s)" if "workers" in document else ""
+        line.append(f"wall clock {document['wall_clock_s']:.1f} s{workers}")
+    if machine:
+        line.append(", ".join(filter(None, [
+            machine.get("platform"),
+            f"{machine['cpu_count']} CPUs" if machine.get("cpu_count") else None,
+            f"Python {machine['python']}" if machine.get("python") else None])))
+    trials_title = f"first {' / '.join(trial_counts)} targets" if trial_counts else "trials"
+    return "\n".join([
+        "; ".join(line) + "\n",
+        markdown_table(["planner", "time limit s", "targets", "success", "untimed success",
+                        trials_title, "failures: no IK / collision / timeout / miss",
+                        "plan time median ms", "arrival median s"], rows,
+                       align="l" + "r" * 8),
+        *note(document),
+    ])
+
+
 RENDERERS: dict[str, Callable[[dict[str, Any]], str]] = {
     "env_sps": render_env_sps,
     "env_overhead": render_env_overhead,
+    "train_sps": render_train_sps,
+    "time_to_success": render_time_to_success,
+    "peers": render_peers,
+    "ompl_sweep": render_ompl_sweep,
 }
 
 
 def render(path: Path) -> str:
-    """The markdown of one results file; ValueError for a benchmark with no renderer."""
+    """The markdown of one results file; ValueError for a benchmark with no renderer.
+
+    The benchmark is named by ``"benchmark"``, or by ``"kind"`` in files written by mjx_ur5
+    itself (the OMPL sweep).
+    """
     document = json.loads(path.read_text())
-    name = document.get("benchmark")
+    name = document.get("benchmark", document.get("kind"))
     if name not in RENDERERS:
         raise ValueError(f"{path}: no renderer for benchmark {name!r} "
                          f"(known: {', '.join(RENDERERS)})")
