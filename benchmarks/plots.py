@@ -1,0 +1,206 @@
+"""PNG plots of the benchmark results JSON files.
+
+    python benchmarks/plots.py [--results benchmarks/results] [--out benchmarks/results]
+
+Every ``*.json`` of the results folder is read and sorted by its ``"benchmark"`` key, not its
+file name, so files made later (``train_sps_gpu.json``, ``peers_h200.json``, ...) are picked
+up by themselves. Writes
+
+- ``env_throughput.png``: env and raw-physics control steps/s against num_envs (log-log), one
+  colour per ``env_sps`` file, labelled by device;
+- ``train_throughput.png``: the training iteration's env steps/s against num_envs and its
+  gradient updates/s against batch size, per algorithm, from every ``train_sps`` file;
+- ``success_vs_wallclock.png``: held-out success rate against wall-clock seconds of every
+  trainer in the ``time_to_success`` and ``peers`` files, one panel per device, with the
+  60-second and 99% marks dashed.
+
+A plot whose inputs are missing is skipped with a note. Drawn with matplotlib's Agg canvas
+(no display, no pyplot state).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from collections import defaultdict
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+from matplotlib.axes import Axes
+from matplotlib.backends.backend_agg import FigureCanvasAgg
+from matplotlib.figure import Figure
+
+RESULTS = Path(__file__).resolve().parent / "results"
+SUCCESS_TARGET = 0.99
+TIME_BUDGET_S = 60.0
+
+Document = dict[str, Any]
+
+
+def load_benchmarks(folder: Path) -> dict[str, list[tuple[Path, Document]]]:
+    """Every results document under ``folder``, by benchmark name, in file-name order.
+
+    Files that are not JSON objects naming a ``"benchmark"`` (run summaries, the OMPL sweep's
+    ``"kind"`` report) are left out.
+    """
+    found: dict[str, list[tuple[Path, Document]]] = defaultdict(list)
+    for path in sorted(folder.glob("*.json")):
+        try:
+            document = json.loads(path.read_text())
+        except (OSError, ValueError) as err:
+            print(f"note: {path} not read ({err})")
+            continue
+        if isinstance(document, dict) and isinstance(document.get("benchmark"), str):
+            found[document["benchmark"]].append((path, document))
+    return dict(found)
+
+
+def device_label(document: Document) -> str:
+    """Short device name of a results file: the GPU kind, or 'CPU, N cores'."""
+    device = document.get("device") or {}
+    if device.get("platform", "cpu") != "cpu":
+        return device.get("device_kind") or device["platform"].upper()
+    cores = device.get("cpu_cores")
+    return f"CPU, {cores} cores" if cores else "CPU"
+
+
+def trainer_label(result: dict[str, Any]) -> str:
+    """A result's trainer: its own name, or Brax's algorithm in capitals."""
+    return result.get("trainer") or f"Brax {result['algo'].upper()}"
+
+
+def _save(figure: Figure, path: Path) -> Path:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    figure.tight_layout()
+    FigureCanvasAgg(figure).print_png(str(path))
+    print(f"wrote {path}")
+    return path
+
+
+def _finish_log_axes(axes: Axes, xlabel: str, ylabel: str, title: str) -> None:
+    axes.set_xscale("log", base=2)
+    axes.set_yscale("log")
+    axes.set(xlabel=xlabel, ylabel=ylabel, title=title)
+    axes.grid(True, which="both", alpha=0.3)
+    axes.legend(fontsize="small")
+
+
+def _labelled_line(axes: Axes, xs: Sequence[float], ys: Sequence[float], label: str) -> None:
+    """A line with each point's value written beside it (sweeps are often one or two sizes)."""
+    (line,) = axes.plot(xs, ys, "o-", label=label)
+    for x, y in zip(xs, ys):
+        axes.annotate(f"{y:,.0f}", (x, y), textcoords="offset points", xytext=(5, 4),
+                      fontsize="x-small", color=line.get_color())
+
+
+def plot_env_throughput(documents: Sequence[Document], path: Path) -> Path:
+    """Env (solid) and raw physics (dashed) control steps/s against num_envs, per file."""
+    figure = Figure(figsize=(7, 4.5))
+    axes = figure.add_subplot()
+    for index, document in enumerate(documents):
+        rows = [row for row in document["results"] if "skipped" not in row]
+        envs = [row["num_envs"] for row in rows]
+        colour = f"C{index}"
+        label = device_label(document)
+        axes.plot(envs, [row["env"]["control_steps_per_s"] for row in rows], "o-",
+                  color=colour, label=f"{label}: env")
+        axes.plot(envs, [row["raw"]["control_steps_per_s"] for row in rows], "s--",
+                  color=colour, alpha=0.7, label=f"{label}: raw physics")
+    _finish_log_axes(axes, "num_envs", "control steps / s",
+                     "Env throughput against the raw MJX physics")
+    return _save(figure, path)
+
+
+def plot_train_throughput(documents: Sequence[Document], path: Path) -> Path:
+    """Env steps/s against num_envs and updates/s against batch size, per algorithm.
+
+    Each line holds the other size fixed (a batch size on the left, num_envs on the right),
+    so a sweep over both sizes gives one line per fixed value.
+    """
+    figure = Figure(figsize=(11, 4.5))
+    env_axes, update_axes = figure.subplots(1, 2)
+    for document in documents:
+        device = device_label(document)
+        by_batch: dict[tuple[str, int], list[dict]] = defaultdict(list)
+        by_envs: dict[tuple[str, int], list[dict]] = defaultdict(list)
+        for row in document["results"]:
+            by_batch[row["algo"], row["batch_size"]].append(row)
+            by_envs[row["algo"], row["num_envs"]].append(row)
+        for (algo, batch), rows in sorted(by_batch.items()):
+            rows.sort(key=lambda row: row["num_envs"])
+            _labelled_line(env_axes, [r["num_envs"] for r in rows],
+                           [r["env_steps_per_s"] for r in rows],
+                           f"{algo.upper()}, batch {batch:,} ({device})")
+        for (algo, envs), rows in sorted(by_envs.items()):
+            rows.sort(key=lambda row: row["batch_size"])
+            _labelled_line(update_axes, [r["batch_size"] for r in rows],
+                           [r["updates_per_s"] for r in rows],
+                           f"{algo.upper()}, {envs:,} envs ({device})")
+    _finish_log_axes(env_axes, "num_envs", "env steps / s", "Training: env steps / s")
+    _finish_log_axes(update_axes, "batch size", "gradient updates / s",
+                     "Training: gradient updates / s")
+    return _save(figure, path)
+
+
+def plot_success_vs_wallclock(documents: Sequence[Document], path: Path) -> Path:
+    """Held-out success against wall-clock, one panel per device, one line per trainer."""
+    by_device: dict[str, list[Document]] = defaultdict(list)
+    for document in documents:
+        by_device[device_label(document)].append(document)
+    figure = Figure(figsize=(7 * len(by_device), 4.5))
+    panels = figure.subplots(1, len(by_device), squeeze=False)[0]
+    for axes, (device, device_documents) in zip(panels, by_device.items()):
+        for document in device_documents:
+            for result in document["results"]:
+                curve = result.get("curve") or []
+                if not curve:
+                    print(f"note: {trainer_label(result)} ({device}) has no curve: not drawn")
+                    continue
+                style = "--" if document.get("benchmark") == "peers" else "-"
+                axes.plot([point[0] for point in curve], [point[2] for point in curve],
+                          style, marker=".", label=trainer_label(result))
+        axes.axvline(TIME_BUDGET_S, color="grey", linestyle="--", linewidth=1)
+        axes.axhline(SUCCESS_TARGET, color="grey", linestyle="--", linewidth=1)
+        axes.set(xlabel="wall-clock s (compilation included)", ylabel="held-out success rate",
+                 title=device, ylim=(0, 1.02))
+        axes.set_xlim(left=0)
+        axes.yaxis.set_major_formatter("{x:.0%}")
+        axes.grid(True, alpha=0.3)
+        axes.legend(fontsize="small")
+    return _save(figure, path)
+
+
+PLOTS = (
+    ("env_throughput.png", ("env_sps",), plot_env_throughput),
+    ("train_throughput.png", ("train_sps",), plot_train_throughput),
+    ("success_vs_wallclock.png", ("time_to_success", "peers"), plot_success_vs_wallclock),
+)
+
+
+def write_plots(results: Path, out: Path) -> list[Path]:
+    """Every plot whose inputs exist under ``results``, written to ``out``; their paths."""
+    found = load_benchmarks(results)
+    written = []
+    for name, benchmarks, plot in PLOTS:
+        documents = [document for benchmark in benchmarks
+                     for _, document in found.get(benchmark, [])]
+        if not documents:
+            print(f"note: no {' or '.join(benchmarks)} results in {results}: {name} skipped")
+            continue
+        written.append(plot(documents, out / name))
+    return written
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--results", type=Path, default=RESULTS,
+                        help="folder of results JSON files (default %(default)s)")
+    parser.add_argument("--out", type=Path, default=None,
+                        help="folder for the PNG files (default: the results folder)")
+    args = parser.parse_args(argv)
+    write_plots(args.results, args.out or args.results)
+
+
+if __name__ == "__main__":
+    main()
