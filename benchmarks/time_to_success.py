@@ -88,13 +88,17 @@ def main(argv: list[str]) -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--json", required=True)
     p.add_argument("--minutes", type=float, default=1.0)
+    p.add_argument("--keep-runs", type=Path, default=None,
+                   help="keep each trainer's run directory (checkpoint, metrics) under this "
+                        "folder instead of a temporary one")
     args = p.parse_args(own)
     if not trainers:
         p.error("name at least one --trainer NAME -- [train.py flags]")
     results = []
-    with tempfile.TemporaryDirectory() as root:
+    with tempfile.TemporaryDirectory() as tmp:
+        root = args.keep_runs or Path(tmp)
         for name, flags in trainers:
-            r = run_trainer(name, flags, args.minutes, Path(root))
+            r = run_trainer(name, flags, args.minutes, root)
             results.append(r)
             hits = ", ".join(f"{t}: {_fmt(v)}"
                              for t, v in r["thresholds"].items())

@@ -384,3 +384,40 @@ def test_nan_guard_stops_before_saving_and_keeps_the_last_checkpoint(diverged, t
     steps = [int(r["env_steps"]) for r in _rows(diverged.run_dir)]
     assert steps == list(range(PER_ITER, POISON_AT * PER_ITER, PER_ITER))
     assert not (diverged.run_dir / "summary.json").exists()
+
+
+def test_n_step_iteration_stores_the_summed_returns(tiny_env):
+    """With n_step = 2 and no updates (so both runs act alike), every stored row is the
+    2-step return of the 1-step run's rows: r_t + gamma r_{t+1} unless the episode ended at t
+    or t is the last step of its iteration's chunk."""
+    gamma, k, n = CFG.learner.gamma, CFG.train.steps_per_iteration, CFG.train.num_envs
+
+    def run(n_step: int, iterations: int = 3):
+        cfg = dataclasses.replace(_with_train(CFG, updates_per_step=0.0),
+                                  learner=dataclasses.replace(CFG.learner, n_step=n_step))
+        iteration, state = make_iteration(tiny_env, cfg), init_train_state(tiny_env, cfg)
+        for _ in range(iterations):
+            state, _ = iteration(state)
+        rows = iterations * k * n
+        return jax.tree.map(lambda x: np.asarray(x)[:rows].reshape((iterations, k, n)
+                                                                   + x.shape[1:]),
+                            state.buffer.data)
+
+    one, two = run(1), run(2)
+    np.testing.assert_array_equal(one.obs, two.obs)     # the same trajectories
+    following = np.concatenate([one.obs[:, 1:], np.concatenate(
+        [one.obs[1:, :1], np.full_like(one.obs[:1, :1], np.nan)])], axis=1)
+    ended = ~np.all(following == one.next_obs, axis=-1) | (one.discount == 0)
+    checked = 0
+    for j, t, i in itertools.product(range(one.reward.shape[0]), range(k), range(n)):
+        if t == k - 1 or ended[j, t, i]:
+            assert two.reward[j, t, i] == pytest.approx(one.reward[j, t, i], rel=1e-6)
+            assert two.discount[j, t, i] == one.discount[j, t, i]
+            np.testing.assert_array_equal(two.next_obs[j, t, i], one.next_obs[j, t, i])
+        else:
+            checked += 1
+            assert two.reward[j, t, i] == pytest.approx(
+                one.reward[j, t, i] + gamma * one.reward[j, t + 1, i], rel=1e-5, abs=1e-7)
+            assert two.discount[j, t, i] == pytest.approx(gamma * one.discount[j, t + 1, i])
+            np.testing.assert_array_equal(two.next_obs[j, t, i], one.next_obs[j, t + 1, i])
+    assert checked >= 5, checked

@@ -55,6 +55,9 @@ class LearnerConfig:
     """TD3: critic updates per actor and target update (DDPG always uses 1)."""
     max_grad_norm: float = 0.0
     """Global gradient-norm clip; 0 disables it."""
+    n_step: int = 1
+    """Steps of reward summed before bootstrapping (n-step returns, cut at episode ends and at
+    the end of each training iteration's chunk of env steps); 1 is Algorithm 1's target."""
 
     def __post_init__(self) -> None:
         if self.algo not in ALGOS:
@@ -66,6 +69,8 @@ class LearnerConfig:
             raise ValueError(f"gamma must lie in [0, 1), got {self.gamma}")
         if self.tau > 1.0:
             raise ValueError(f"tau must be <= 1, got {self.tau}")
+        if not isinstance(self.n_step, int) or self.n_step < 1:
+            raise ValueError(f"n_step must be a positive integer, got {self.n_step!r}")
         if self.policy_delay < 1:
             raise ValueError(f"policy_delay must be >= 1, got {self.policy_delay}")
         if min(self.actor_hidden + self.critic_hidden, default=1) < 1:

@@ -35,6 +35,10 @@ class TrainConfig:
     """Env steps of uniform random actions before the policy acts and updates begin."""
     exploration_noise: float = 0.1
     """Std of the Gaussian noise added to the policy's actions while training."""
+    exploration_noise_max: float = 0.0
+    """If above ``exploration_noise``: env i explores with a std spread evenly from
+    ``exploration_noise`` (env 0) to this (the last env), so some envs explore widely while
+    others act almost greedily. 0: every env uses ``exploration_noise``."""
     normalize_observations: bool = True
     """Standardise observations with running statistics (kept in the checkpoint)."""
     eval_every: int = 200_000
@@ -68,6 +72,9 @@ class TrainConfig:
             raise ValueError(f"updates_per_step must be >= 0, got {self.updates_per_step}")
         if self.exploration_noise < 0:
             raise ValueError(f"exploration_noise must be >= 0, got {self.exploration_noise}")
+        if self.exploration_noise_max < 0:
+            raise ValueError(f"exploration_noise_max must be >= 0, got "
+                             f"{self.exploration_noise_max}")
         if self.time_limit_minutes < 0:
             raise ValueError(f"time_limit_minutes must be >= 0, got {self.time_limit_minutes}")
         if self.learning_starts < 0:
@@ -78,6 +85,14 @@ class TrainConfig:
                              f"steps); raise --buffer-size")
         if self.resume and not self.run_dir:
             raise ValueError("--resume needs --run-dir naming the run to continue")
+
+    def noise_scales(self) -> list[float]:
+        """Exploration noise std of each env (see ``exploration_noise_max``)."""
+        high = max(self.exploration_noise, self.exploration_noise_max)
+        if self.num_envs == 1:
+            return [self.exploration_noise]
+        step = (high - self.exploration_noise) / (self.num_envs - 1)
+        return [self.exploration_noise + i * step for i in range(self.num_envs)]
 
     @property
     def updates_per_iteration(self) -> int:

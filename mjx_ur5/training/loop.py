@@ -21,6 +21,7 @@ from mjx_ur5.learner.agent import LearnerConfig, LearnerState, finite, init_lear
 from mjx_ur5.learner.agent import policy_action as _policy_action
 from mjx_ur5.learner.normalizer import Normalizer
 from mjx_ur5.learner.replay import ReplayBuffer, Transition
+from mjx_ur5.learner.returns import n_step_transitions
 from mjx_ur5.training.config import RunConfig
 
 
@@ -80,6 +81,7 @@ def make_iteration(env: UR5Reach, cfg: RunConfig) -> Callable[[TrainState], tupl
     tc, lc = cfg.train, cfg.learner
     action_size = env.action_size
     n_updates = tc.updates_per_iteration
+    noise_scale = jnp.asarray(tc.noise_scales(), jnp.float32)[:, None]
 
     def env_step(carry, key):
         ts = carry
@@ -87,7 +89,7 @@ def make_iteration(env: UR5Reach, cfg: RunConfig) -> Callable[[TrainState], tupl
         obs = ts.env_state.obs
         action = _policy_action(lc, ts.learner.actor_params, ts.normalizer.apply(obs),
                                 action_size)
-        action = action + tc.exploration_noise * jax.random.normal(k_noise, action.shape)
+        action = action + noise_scale * jax.random.normal(k_noise, action.shape)
         random_action = jax.random.uniform(k_random, action.shape, minval=-1.0, maxval=1.0)
         action = jnp.where(ts.env_steps < tc.learning_starts, random_action, action)
         action = jnp.clip(action, -1.0, 1.0)
@@ -107,7 +109,7 @@ def make_iteration(env: UR5Reach, cfg: RunConfig) -> Callable[[TrainState], tupl
         }
         ts = ts.replace(env_state=nxt, episode_return=ret * (1.0 - nxt.done),
                         env_steps=ts.env_steps + tc.num_envs)
-        return ts, (transition, stats)
+        return ts, (transition, nxt.done, stats)
 
     def grad_step(carry, key):
         learner, buffer, normalizer = carry
@@ -118,9 +120,10 @@ def make_iteration(env: UR5Reach, cfg: RunConfig) -> Callable[[TrainState], tupl
 
     def iteration(ts: TrainState) -> tuple[TrainState, dict]:
         rng, k_env, k_upd = jax.random.split(ts.rng, 3)
-        ts, (transitions, stats) = jax.lax.scan(
+        ts, (transitions, dones, stats) = jax.lax.scan(
             env_step, ts, jax.random.split(k_env, tc.steps_per_iteration))
-        flat = jax.tree.map(lambda x: x.reshape((-1,) + x.shape[2:]), transitions)
+        stored = n_step_transitions(transitions, dones, lc.gamma, lc.n_step)
+        flat = jax.tree.map(lambda x: x.reshape((-1,) + x.shape[2:]), stored)
         buffer = ts.buffer.add(flat)
         normalizer = ts.normalizer.update(flat.obs)
         learner = ts.learner
