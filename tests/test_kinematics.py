@@ -89,3 +89,30 @@ def test_a_narrower_range_makes_targets_unreachable():
                                                                          -np.pi / 2))
     _, inside = _in_range_solutions(cfg, np.array([0.3, 0.0, 0.05]))
     assert not inside.any()
+
+
+def _arm_branches(cfg, point):
+    """In-range (lift, elbow, wrist 1) of the tool-down solutions of ``point``; pan ignored,
+    since the pan range holds every azimuth."""
+    low, high = np.asarray(cfg.allowable_low)[1:4], np.asarray(cfg.allowable_high)[1:4]
+    arm = kinematics.reach_down_ik(point)[:, 1:4]
+    return arm[np.all((arm >= low) & (arm <= high), axis=1)], low, high
+
+
+def test_default_ranges_leave_one_tool_down_branch_with_margin():
+    """The default lift bound (-2.3) keeps exactly one solution per target, >= 0.2 rad inside
+    every bound; the lift's full half-turn [-pi, 0] would admit a second, leaning-over branch
+    for many targets (the one the learner got stuck in)."""
+    cfg = EnvConfig()
+    points = np.asarray(targets.sample_workspace_points(jax.random.PRNGKey(3), cfg, (3000,)),
+                        np.float64)
+    wide = cfg.replace(allowable_low=(cfg.allowable_low[0], -np.pi, *cfg.allowable_low[2:]))
+    second_branch = 0
+    for point in points:
+        arm, low, high = _arm_branches(cfg, point)
+        assert len(arm) == 1, (point, arm)
+        assert np.min(np.minimum(arm[0] - low, high - arm[0])) > 0.2, (point, arm)
+        second_branch += len(_arm_branches(wide, point)[0]) == 2
+    assert second_branch > 0.2 * len(points), second_branch
+    # No azimuth needs the pan near an end of its range: the wrapped pan is within pi.
+    assert cfg.allowable_low[0] <= -1.5 * np.pi + 1e-9 and cfg.allowable_high[0] >= 1.5 * np.pi

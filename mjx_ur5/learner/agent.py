@@ -55,9 +55,10 @@ class LearnerConfig:
     """TD3: critic updates per actor and target update (DDPG always uses 1)."""
     max_grad_norm: float = 0.0
     """Global gradient-norm clip; 0 disables it."""
-    n_step: int = 1
+    n_step: int = 3
     """Steps of reward summed before bootstrapping (n-step returns, cut at episode ends and at
-    the end of each training iteration's chunk of env steps); 1 is Algorithm 1's target."""
+    the end of each training iteration's chunk of env steps); 1 is Algorithm 1's target.
+    3 reached 92% held-out success in 67 s on one H100 against 84% for 1 (README)."""
 
     def __post_init__(self) -> None:
         if self.algo not in ALGOS:
