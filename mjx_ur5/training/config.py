@@ -153,7 +153,7 @@ def _build(cls, values: dict[str, Any]):
 # H100 with 4,096 envs and batch 4,096 at 4 updates per batched env step.
 CPU_DEFAULTS: dict[str, dict[str, Any]] = {
     "train": {"num_envs": 64, "batch_size": 256, "updates_per_step": 1.0,
-              "total_env_steps": 6_000_000, "time_limit_minutes": 13.5,
+              "total_env_steps": 8_000_000, "time_limit_minutes": 13.5,
               "eval_every": 500_000, "checkpoint_every": 1_000_000, "num_eval_targets": 100},
     "learner": {"actor_hidden": (128, 128, 128), "critic_hidden": (128, 128, 128)},
 }
