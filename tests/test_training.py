@@ -208,6 +208,8 @@ def test_iteration_compiles_once_from_init_train_state(iterated):
     assert int(state.buffer.size) == ITERATIONS * PER_ITER
     assert all(bool(m["finite"]) for m in iterated.metrics)
     assert iterated.previous.buffer.data.obs.is_deleted()  # the input state was donated
+    # policy_average 0: the saved policy is the online actor itself.
+    _tree_equal(state.policy_params, state.learner.actor_params)
 
 
 def test_stored_transitions_mask_termination_not_truncation(iterated):
@@ -421,3 +423,13 @@ def test_n_step_iteration_stores_the_summed_returns(tiny_env):
             assert two.discount[j, t, i] == pytest.approx(gamma * one.discount[j, t + 1, i])
             np.testing.assert_array_equal(two.next_obs[j, t, i], one.next_obs[j, t + 1, i])
     assert checked >= 5, checked
+
+
+def test_policy_average_moves_by_its_rate():
+    from mjx_ur5.training.loop import average_policy
+    average = {"w": jnp.array([0.0, 10.0])}
+    actor = {"w": jnp.array([1.0, 0.0])}
+    np.testing.assert_allclose(average_policy(average, actor, 0.25)["w"], [0.25, 7.5])
+    assert average_policy(average, actor, 0.0) is actor
+    with pytest.raises(ValueError, match="policy_average"):
+        _with_train(CFG, policy_average=1.5)

@@ -39,6 +39,11 @@ class TrainConfig:
     """If above ``exploration_noise``: env i explores with a std spread evenly from
     ``exploration_noise`` (env 0) to this (the last env), so some envs explore widely while
     others act almost greedily. 0: every env uses ``exploration_noise``."""
+    policy_average: float = 0.0
+    """If > 0: the evaluated and saved policy is an exponential moving average of the actor's
+    parameters, moved this fraction towards the online actor after every iteration (the
+    online actor still acts and learns); it damps the swings of the final DDPG iterate.
+    0: the online actor itself."""
     normalize_observations: bool = True
     """Standardise observations with running statistics (kept in the checkpoint)."""
     eval_every: int = 200_000
@@ -75,6 +80,8 @@ class TrainConfig:
         if self.exploration_noise_max < 0:
             raise ValueError(f"exploration_noise_max must be >= 0, got "
                              f"{self.exploration_noise_max}")
+        if not 0.0 <= self.policy_average <= 1.0:
+            raise ValueError(f"policy_average must lie in [0, 1], got {self.policy_average}")
         if self.time_limit_minutes < 0:
             raise ValueError(f"time_limit_minutes must be >= 0, got {self.time_limit_minutes}")
         if self.learning_starts < 0:

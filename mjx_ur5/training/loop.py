@@ -30,6 +30,7 @@ class TrainState:
     """Everything a training run carries between iterations (and saves in a checkpoint)."""
 
     learner: LearnerState
+    policy_params: dict         # the policy evaluated and saved (see TrainConfig.policy_average)
     buffer: ReplayBuffer
     normalizer: Normalizer
     env_state: State            # batched, leading axis num_envs
@@ -57,8 +58,10 @@ def _init_train_state(env: UR5Reach, cfg: RunConfig, key: jax.Array) -> TrainSta
     k_learner, k_env, k_run = jax.random.split(key, 3)
     venv = batched_env(env, cfg)
     obs_size, action_size = env.observation_size, env.action_size
+    learner = init_learner(k_learner, cfg.learner, obs_size, action_size)
     return TrainState(
-        learner=init_learner(k_learner, cfg.learner, obs_size, action_size),
+        learner=learner,
+        policy_params=learner.actor_params,
         buffer=ReplayBuffer.create(cfg.train.buffer_size, obs_size, action_size),
         normalizer=Normalizer.create(obs_size, cfg.train.normalize_observations),
         env_state=venv.reset(k_env),
@@ -150,10 +153,19 @@ def make_iteration(env: UR5Reach, cfg: RunConfig) -> Callable[[TrainState], tupl
         metrics["updates"] = learner.updates
         metrics["learning"] = learning.astype(jnp.float32)
         ts = ts.replace(learner=learner, buffer=buffer, normalizer=normalizer, rng=rng,
-                        iteration=ts.iteration + 1)
+                        iteration=ts.iteration + 1,
+                        policy_params=average_policy(ts.policy_params, learner.actor_params,
+                                                     tc.policy_average))
         return ts, metrics
 
     return jax.jit(iteration, donate_argnums=0)
+
+
+def average_policy(average: dict, actor: dict, rate: float) -> dict:
+    """One step of the policy's moving average; rate 0 means the online actor itself."""
+    if rate == 0.0:
+        return actor
+    return jax.tree.map(lambda a, o: a + rate * (o - a), average, actor)
 
 
 def _violations(env: UR5Reach, obs: jnp.ndarray) -> jnp.ndarray:
