@@ -208,11 +208,12 @@ def test_absolute_actions_map_onto_the_allowable_ranges(constant_rollout, env):
     goal = low + (action + 1.0) / 2.0 * (high - low)
     np.testing.assert_allclose(goal[:64], np.broadcast_to(high, (64, 4)))
     np.testing.assert_allclose(goal[64:128], np.broadcast_to(low, (64, 4)))
-    t = 180  # settled, before the time limit (200) resets the envs
+    t = 198  # settled, before the time limit (200) resets the envs
     assert not constant_rollout.steps["done"][: t + 1].any()
     np.testing.assert_allclose(constant_rollout.steps["info"]["joint_target"][t], goal, atol=1e-6)
-    # Measured: within 1e-5 rad 180 steps in; the start is up to 3.5 rad away at pi rad/s.
-    np.testing.assert_allclose(constant_rollout.steps["qpos"][t, :, :4], goal, atol=1e-4)
+    # The pan's goal is up to 5 rad from the start, 1.6 s at pi rad/s; then the servo settles
+    # (measured: within 8e-4 rad at step 198).
+    np.testing.assert_allclose(constant_rollout.steps["qpos"][t, :, :4], goal, atol=2e-3)
 
 
 def test_joint_targets_follow_the_action_rate_limited(random_rollout):

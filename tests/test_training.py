@@ -45,7 +45,7 @@ FLAGS = ["--num-envs", "4", "--total-env-steps", "256", "--steps-per-iteration",
          "--learning-starts", "16", "--batch-size", "16", "--buffer-size", "2000",
          "--actor-hidden", "16", "--critic-hidden", "16", "--eval-every", "128",
          "--checkpoint-every", "128", "--num-eval-targets", "4", "--episode-length", "5",
-         "--arrive-threshold", str(ARRIVE), "--no-progress"]
+         "--arrive-threshold", str(ARRIVE), "--n-step", "1", "--no-progress"]
 CFG = config_from_args(build_parser("", "cpu").parse_args(FLAGS), "cpu")
 PER_ITER = CFG.train.env_steps_per_iteration  # 16 env steps per iteration
 ITERATIONS = 8
@@ -101,18 +101,20 @@ def iterated(tiny_env):
     iteration = make_iteration(tiny_env, CFG)
     state = init_train_state(tiny_env, CFG)
     first_obs = np.asarray(state.env_state.obs)
+    actors = [jax.device_get(state.learner.actor_params)]  # before donation frees them
     metrics, cache_sizes = [], []
     for _ in range(ITERATIONS):
         previous = state
         state, m = iteration(state)
         metrics.append(jax.device_get(m))
+        actors.append(jax.device_get(state.learner.actor_params))
         cache_sizes.append(iteration._cache_size())
     steps, n = ITERATIONS * CFG.train.steps_per_iteration, CFG.train.num_envs
     # The buffer never wrapped: row t * num_envs + i is env i's step t.
     stored = jax.tree.map(lambda x: np.asarray(x)[:steps * n].reshape((steps, n) + x.shape[1:]),
                           state.buffer.data)
     return SimpleNamespace(state=state, metrics=metrics, cache_sizes=cache_sizes,
-                           first_obs=first_obs, stored=stored, previous=previous)
+                           first_obs=first_obs, stored=stored, previous=previous, actors=actors)
 
 
 @pytest.fixture(scope="module")
@@ -208,8 +210,18 @@ def test_iteration_compiles_once_from_init_train_state(iterated):
     assert int(state.buffer.size) == ITERATIONS * PER_ITER
     assert all(bool(m["finite"]) for m in iterated.metrics)
     assert iterated.previous.buffer.data.obs.is_deleted()  # the input state was donated
-    # policy_average 0: the saved policy is the online actor itself.
-    _tree_equal(state.policy_params, state.learner.actor_params)
+    # The saved policy is the moving average of the actor after each iteration (the CPU
+    # preset's rate), starting from the initial actor.
+    rate = CFG.train.policy_average
+    assert rate > 0
+    average = iterated.actors[0]
+    for actor in iterated.actors[1:]:
+        average = jax.tree.map(lambda a, o: a + rate * (o - a), average, actor)
+    for got, want in zip(jax.tree.leaves(state.policy_params), jax.tree.leaves(average),
+                         strict=True):
+        np.testing.assert_allclose(np.asarray(got), want, rtol=1e-5, atol=1e-7)
+    assert not np.allclose(np.asarray(state.policy_params["params"]["Dense_0"]["kernel"]),
+                           np.asarray(state.learner.actor_params["params"]["Dense_0"]["kernel"]))
 
 
 def test_stored_transitions_mask_termination_not_truncation(iterated):
@@ -315,7 +327,7 @@ def test_cli_refuses_to_overwrite_a_run_and_to_resume_with_other_settings(cli_ru
     assert exit_info.value.code == 2
     assert "already holds a run; pass --resume" in capsys.readouterr().err
     with pytest.raises(SystemExit) as exit_info:
-        main(["--resume", "--run-dir", str(cli_run.run_dir), "--critic-lr", "1e-3"])
+        main(["--resume", "--run-dir", str(cli_run.run_dir), "--critic-lr", "5e-4"])
     assert exit_info.value.code == 2
     err = capsys.readouterr().err
     assert "cannot resume: learner settings ['critic_lr'] differ" in err, err

@@ -155,14 +155,18 @@ def _build(cls, values: dict[str, Any]):
     return cls(**kwargs)
 
 
-# Defaults chosen per backend from measurements (README, "Training defaults"). The CPU preset
-# buys gradient updates (the CPU's bottleneck) with narrower networks; the GPU preset fills an
-# H100 with 4,096 envs and batch 4,096 at 4 updates per batched env step.
+# Defaults chosen per backend from measurements (README, "Training"). The CPU preset buys
+# gradient updates (the CPU's bottleneck) with narrower networks, learns at 1e-3 (59% held-out
+# success after 1M env steps against 18% at 3e-4, same seed) and saves a moving average of the
+# actor (at or above the online actor at 8 of 9 evaluations of one run); the GPU preset fills
+# an H100 with 4,096 envs and batch 4,096 at 4 updates per batched env step.
 CPU_DEFAULTS: dict[str, dict[str, Any]] = {
     "train": {"num_envs": 64, "batch_size": 256, "updates_per_step": 1.0,
               "total_env_steps": 8_000_000, "time_limit_minutes": 13.5,
-              "eval_every": 500_000, "checkpoint_every": 1_000_000, "num_eval_targets": 100},
-    "learner": {"actor_hidden": (128, 128, 128), "critic_hidden": (128, 128, 128)},
+              "eval_every": 500_000, "checkpoint_every": 1_000_000, "num_eval_targets": 100,
+              "policy_average": 0.005},
+    "learner": {"actor_hidden": (128, 128, 128), "critic_hidden": (128, 128, 128),
+                "actor_lr": 1e-3, "critic_lr": 1e-3},
 }
 GPU_DEFAULTS: dict[str, dict[str, Any]] = {
     "train": {"num_envs": 4096, "batch_size": 4096, "updates_per_step": 4.0,
