@@ -31,9 +31,10 @@ class LearnerConfig:
     """Hyper-parameters of the learner (TD3's defaults of Fujimoto et al. 2018 where they apply)."""
 
     algo: str = "ddpg"
-    """'ddpg' (Algorithm 1 of the paper) or 'td3' (twin critics, smoothing, delayed actor).
-    DDPG is the default: on one H100 it reached 83% held-out success in 78 s against TD3's
-    41% (benchmarks/results/time_to_success_h100.json)."""
+    """'ddpg' (Algorithm 1 of the paper, the default) or 'td3' (twin critics, smoothing,
+    delayed actor). Measured: with the CPU preset TD3 reached 98.2% held-out success on 1,000
+    targets against DDPG's 96.9%; in 1-minute H100 runs DDPG led (91.8% with 3-step returns,
+    TD3 81.3% with 1-step; README, "Results")."""
     actor_hidden: tuple[int, ...] = (256, 256, 256)
     """Widths of the actor's dense ReLU layers (the paper's Fig. 2 has three)."""
     critic_hidden: tuple[int, ...] = (256, 256, 256)
