@@ -62,9 +62,13 @@ class Checkpointer:
             restored = self.manager.restore(step, args=ocp.args.Composite(
                 state=ocp.args.StandardRestore(flatten(abstract_state))))
         except (ValueError, KeyError, FileNotFoundError) as err:
+            hint = ("it was written by an earlier mjx_ur5 whose training state had no "
+                    "policy_params; eval.py still loads its policy, but start a new run to "
+                    "train on" if "policy_params" in str(err)
+                    else "was it written with another configuration?")
             raise CheckpointError(f"checkpoint {self.directory / str(step)} does not match "
-                                  f"this run's training state ({err}); was it written with "
-                                  f"another configuration?") from err
+                                  f"this run's training state ({_first_line(err)}); "
+                                  f"{hint}") from err
         return unflatten(abstract_state, restored["state"]), step
 
     def restore_policy(self, abstract_policy: Any, step: int | None = None) -> Any:
@@ -75,7 +79,7 @@ class Checkpointer:
                 policy=ocp.args.StandardRestore(flatten(abstract_policy))))
         except (ValueError, KeyError, FileNotFoundError) as err:
             raise CheckpointError(f"checkpoint {self.directory / str(step)} does not match "
-                                  f"its own configuration ({err})") from err
+                                  f"its own configuration ({_first_line(err)})") from err
         return unflatten(abstract_policy, restored["policy"])
 
     def _step(self, step: int | None) -> int:
@@ -178,3 +182,9 @@ def unflatten(template: Any, flat: dict[str, Any]) -> Any:
 def abstract(tree: Any) -> Any:
     """ShapeDtypeStructs of ``tree`` (for restoring into that shape)."""
     return jax.tree.map(ocp.utils.to_shape_dtype_struct, tree)
+
+
+def _first_line(err: Exception) -> str:
+    """The first line of an Orbax error (the rest lists every leaf of the tree)."""
+    text = str(err).strip()
+    return text.splitlines()[0].rstrip(":") if text else type(err).__name__
