@@ -182,7 +182,7 @@ def test_state_of_another_shape_is_refused(tmp_path):
         checkpointer.restore_state(abstract({"w": jnp.zeros((2, 3)), "extra": jnp.zeros(2)}))
     # A state saved before TrainState had policy_params: one line that says so, not Orbax's
     # dump of every leaf.
-    with pytest.raises(CheckpointError, match="earlier mjx_ur5 .* no policy_params") as err:
+    with pytest.raises(CheckpointError, match="lacks policy_params.*earlier mjx_ur5") as err:
         checkpointer.restore_state(abstract({"w": jnp.zeros((2, 3)),
                                              "policy_params": {"b": jnp.zeros(2)}}))
     assert "\n" not in str(err.value)

@@ -445,3 +445,12 @@ def test_policy_average_moves_by_its_rate():
     assert average_policy(average, actor, 0.0) is actor
     with pytest.raises(ValueError, match="policy_average"):
         _with_train(CFG, policy_average=1.5)
+
+
+def test_without_averaging_the_state_keeps_no_policy_copy(tiny_env):
+    """policy_average 0: no second copy of the actor in the state (or its checkpoints); the
+    evaluated and saved policy is the online actor."""
+    state = init_train_state(tiny_env, _with_train(CFG, policy_average=0.0))
+    assert state.policy_params is None
+    assert state.policy is state.learner.actor_params
+    assert run_module.policy_tree(state)["actor_params"] is state.learner.actor_params

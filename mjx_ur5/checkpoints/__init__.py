@@ -10,6 +10,7 @@ counters) so that ``--resume`` continues exactly; ``policy`` holds only what act
 from __future__ import annotations
 
 import json
+import re
 from pathlib import Path
 from typing import Any
 
@@ -62,13 +63,10 @@ class Checkpointer:
             restored = self.manager.restore(step, args=ocp.args.Composite(
                 state=ocp.args.StandardRestore(flatten(abstract_state))))
         except (ValueError, KeyError, FileNotFoundError) as err:
-            hint = ("it was written by an earlier mjx_ur5 whose training state had no "
-                    "policy_params; eval.py still loads its policy, but start a new run to "
-                    "train on" if "policy_params" in str(err)
-                    else "was it written with another configuration?")
+            what = _mismatch(self.directory / str(step) / "state", abstract_state, err)
             raise CheckpointError(f"checkpoint {self.directory / str(step)} does not match "
-                                  f"this run's training state ({_first_line(err)}); "
-                                  f"{hint}") from err
+                                  f"this run's training state ({what}); was it written with "
+                                  f"another configuration or an earlier mjx_ur5?") from err
         return unflatten(abstract_state, restored["state"]), step
 
     def restore_policy(self, abstract_policy: Any, step: int | None = None) -> Any:
@@ -188,3 +186,21 @@ def _first_line(err: Exception) -> str:
     """The first line of an Orbax error (the rest lists every leaf of the tree)."""
     text = str(err).strip()
     return text.splitlines()[0].rstrip(":") if text else type(err).__name__
+
+
+def _mismatch(item_dir: Path, template: Any, err: Exception) -> str:
+    """Which top-level fields the saved tree lacks or has beyond ``template``; Orbax's first
+    line when the trees have the same entries (a shape or dtype differs) or cannot be read."""
+    try:
+        saved = set(ocp.StandardCheckpointer().metadata(item_dir).item_metadata.tree)
+    except Exception:  # noqa: BLE001 (unreadable metadata: fall back to Orbax's message)
+        return _first_line(err)
+    wanted = set(flatten(template))
+
+    def fields(keys: set[str]) -> str:
+        return ", ".join(sorted({re.match(r"\.?(?:\[')?([^.\['\]]+)", key).group(1)
+                                 for key in keys}))
+
+    parts = [f"it lacks {fields(wanted - saved)}" if wanted - saved else "",
+             f"it has {fields(saved - wanted)} beyond this run's" if saved - wanted else ""]
+    return "; ".join(part for part in parts if part) or _first_line(err)

@@ -35,7 +35,7 @@ def n_step_transitions(chunk: Transition, done: jnp.ndarray, gamma: float,
         if i == 0:
             return x
         pad = jnp.zeros((min(i, horizon),) + x.shape[1:], x.dtype)
-        return jnp.concatenate([x[i:], pad])[:horizon]
+        return jnp.concatenate([x[i:], pad])
 
     reward = jnp.zeros_like(chunk.reward)
     next_obs = chunk.next_obs

@@ -6,6 +6,8 @@ import dataclasses
 import json
 from typing import Any
 
+import numpy as np
+
 from mjx_ur5.env.config import EnvConfig
 from mjx_ur5.learner.agent import LearnerConfig
 
@@ -93,13 +95,10 @@ class TrainConfig:
         if self.resume and not self.run_dir:
             raise ValueError("--resume needs --run-dir naming the run to continue")
 
-    def noise_scales(self) -> list[float]:
-        """Exploration noise std of each env (see ``exploration_noise_max``)."""
+    def noise_scales(self) -> np.ndarray:
+        """Exploration noise std of each env (see ``exploration_noise_max``): (num_envs,)."""
         high = max(self.exploration_noise, self.exploration_noise_max)
-        if self.num_envs == 1:
-            return [self.exploration_noise]
-        step = (high - self.exploration_noise) / (self.num_envs - 1)
-        return [self.exploration_noise + i * step for i in range(self.num_envs)]
+        return np.linspace(self.exploration_noise, high, self.num_envs)
 
     @property
     def updates_per_iteration(self) -> int:

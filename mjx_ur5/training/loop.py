@@ -30,7 +30,7 @@ class TrainState:
     """Everything a training run carries between iterations (and saves in a checkpoint)."""
 
     learner: LearnerState
-    policy_params: dict         # the policy evaluated and saved (see TrainConfig.policy_average)
+    policy_params: dict | None  # moving average of the actor; None: TrainConfig.policy_average 0
     buffer: ReplayBuffer
     normalizer: Normalizer
     env_state: State            # batched, leading axis num_envs
@@ -38,6 +38,11 @@ class TrainState:
     rng: jax.Array              # (2,) key
     env_steps: jnp.ndarray      # () int32, single-env steps taken
     iteration: jnp.ndarray      # () int32
+
+    @property
+    def policy(self) -> dict:
+        """The actor parameters evaluated and saved: the average if kept, else the actor's."""
+        return self.learner.actor_params if self.policy_params is None else self.policy_params
 
 
 def batched_env(env: UR5Reach, cfg: RunConfig) -> AutoResetVmap:
@@ -61,7 +66,7 @@ def _init_train_state(env: UR5Reach, cfg: RunConfig, key: jax.Array) -> TrainSta
     learner = init_learner(k_learner, cfg.learner, obs_size, action_size)
     return TrainState(
         learner=learner,
-        policy_params=learner.actor_params,
+        policy_params=learner.actor_params if cfg.train.policy_average > 0 else None,
         buffer=ReplayBuffer.create(cfg.train.buffer_size, obs_size, action_size),
         normalizer=Normalizer.create(obs_size, cfg.train.normalize_observations),
         env_state=venv.reset(k_env),
@@ -152,10 +157,11 @@ def make_iteration(env: UR5Reach, cfg: RunConfig) -> Callable[[TrainState], tupl
             jnp.isfinite(infos["critic_loss"]) & jnp.isfinite(infos["actor_loss"])
         metrics["updates"] = learner.updates
         metrics["learning"] = learning.astype(jnp.float32)
+        if ts.policy_params is not None:
+            ts = ts.replace(policy_params=average_policy(ts.policy_params, learner.actor_params,
+                                                         tc.policy_average))
         ts = ts.replace(learner=learner, buffer=buffer, normalizer=normalizer, rng=rng,
-                        iteration=ts.iteration + 1,
-                        policy_params=average_policy(ts.policy_params, learner.actor_params,
-                                                     tc.policy_average))
+                        iteration=ts.iteration + 1)
         return ts, metrics
 
     return jax.jit(iteration, donate_argnums=0)

@@ -48,7 +48,7 @@ class TrainResult:
 
 def policy_tree(state: TrainState) -> dict:
     """What acting needs, saved apart from the full state: actor parameters and normaliser."""
-    return {"actor_params": state.policy_params, "normalizer": state.normalizer}
+    return {"actor_params": state.policy, "normalizer": state.normalizer}
 
 
 def default_run_dir(cfg: RunConfig) -> Path:
@@ -107,7 +107,7 @@ def train(cfg: RunConfig, log=print) -> TrainResult:
     # The evaluator compiles in a worker thread while training starts (XLA compiles outside
     # the GIL); the first evaluation waits for it.
     with concurrent.futures.ThreadPoolExecutor(max_workers=1) as pool:
-        eval_args = abstract((state.policy_params, state.normalizer))
+        eval_args = abstract((state.policy, state.normalizer))
         evaluator_future = pool.submit(lambda: evaluate.lower(*eval_args).compile())
         iteration = iteration.lower(state).compile()
         compile_seconds = time.time() - t0
@@ -162,7 +162,7 @@ def _loop(cfg, state, iteration, evaluator_future, checkpointer, metrics_log, ru
             if done_iters % eval_every == 0 or final:
                 if evaluate_c is None:
                     evaluate_c = evaluator_future.result()
-                last_eval = jax.device_get(evaluate_c(state.policy_params,
+                last_eval = jax.device_get(evaluate_c(state.policy,
                                                       state.normalizer))
             if done_iters % log_every == 0 or done_iters % eval_every == 0 or final:
                 now = time.time()
