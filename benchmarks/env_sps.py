@@ -76,14 +76,12 @@ import gc
 import json
 import math
 import os
-import platform
 import statistics
 import subprocess
 import sys
 import tempfile
 import time
 from collections.abc import Callable
-from importlib import metadata
 from pathlib import Path
 from typing import Any
 
@@ -94,6 +92,18 @@ import jax  # noqa: E402
 from mujoco import mjx  # noqa: E402
 
 from mjx_ur5.env import AutoResetVmap, EnvConfig, make_env  # noqa: E402
+
+if __package__ in (None, ""):   # run as `python benchmarks/env_sps.py`: the repo root on the path
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+from benchmarks.provenance import device_info  # noqa: E402
+from benchmarks.provenance import versions as _versions  # noqa: E402
+
+PACKAGES = ("jax", "jaxlib", "mujoco", "mujoco-mjx")
+
+
+def versions() -> dict[str, str]:
+    """Versions of Python and of the packages that decide the speed."""
+    return _versions(*PACKAGES)
 
 # XLA_FLAGS for the child without the CPU flag: set, so mjx_ur5 leaves it alone; empty, so
 # every XLA option keeps its default.
@@ -152,40 +162,6 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
 
 
 # --- what ran where --------------------------------------------------------------------------
-def cpu_model() -> str:
-    """The CPU's model name from /proc/cpuinfo, else what ``platform`` knows."""
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or platform.machine()
-
-
-def device_info() -> dict[str, Any]:
-    """The accelerator JAX uses by default and the host CPU."""
-    device = jax.devices()[0]
-    return {
-        "platform": device.platform,
-        "device_kind": device.device_kind,
-        "device_count": jax.device_count(),
-        "cpu_model": cpu_model(),
-        "cpu_cores": len(os.sched_getaffinity(0)),
-    }
-
-
-def versions() -> dict[str, str]:
-    """Versions of Python and of the packages that decide the speed."""
-    found = {"python": platform.python_version()}
-    for package in ("jax", "jaxlib", "mujoco", "mujoco-mjx"):
-        try:
-            found[package] = metadata.version(package)
-        except metadata.PackageNotFoundError:
-            found[package] = "not installed"
-    return found
-
-
 def source_state() -> dict[str, Any]:
     """The git commit of the checkout and whether the env's code or scenes differ from it."""
     root = Path(__file__).resolve().parents[1]

@@ -41,12 +41,9 @@ import contextlib
 import functools
 import json
 import math
-import os
-import platform
 import sys
 import time
 from collections.abc import Callable, Iterator
-from importlib import metadata
 from pathlib import Path
 from typing import Any
 
@@ -59,6 +56,8 @@ import mjx_ur5  # noqa: F401  (XLA flag before JAX starts)
 if __package__ in (None, ""):   # run as `python benchmarks/peers.py`: the repo root on the path
     sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from benchmarks import _brax_compat  # noqa: E402
+from benchmarks.provenance import device_info, versions  # noqa: E402
+from benchmarks.report import render_peers  # noqa: E402
 from mjx_ur5.env import AutoResetVmap, UR5Reach, make_env, target_set_keys  # noqa: E402
 from mjx_ur5.evaluation.rollout import rollout, summarize  # noqa: E402
 from mjx_ur5.jsonutil import clean_json  # noqa: E402
@@ -288,37 +287,6 @@ def run_algo(algo: str, env: UR5Reach, keys: jax.Array, s: dict, minutes: float,
             "thresholds": thresholds, "curve": curve}
 
 
-def device_info() -> dict[str, Any]:
-    """Platform, device kind, CPU model and the cores this process may use."""
-    dev = jax.devices()[0]
-    cpu = next((line.split(":", 1)[1].strip() for line in
-                Path("/proc/cpuinfo").read_text().splitlines() if line.startswith("model name")),
-               platform.processor())
-    return {"platform": dev.platform, "device_kind": dev.device_kind, "cpu_model": cpu,
-            "cpu_cores": len(os.sched_getaffinity(0))}
-
-
-def versions() -> dict[str, str]:
-    """Versions of the packages that decide the numbers."""
-    return {name: metadata.version(name) for name in ("brax", "jax", "jaxlib", "mujoco-mjx")}
-
-
-def render(document: dict[str, Any]) -> str:
-    """The results as a markdown table (one row per trainer)."""
-    def hit(value):
-        return "-" if value is None else f"{value['wall_s']:.0f} s / {value['env_steps']:,}"
-
-    header = ["trainer", "num_envs", "env steps", "wall s (eval s)", "final success",
-              *[f"{float(t):.0%} at (s / steps)" for t in THRESHOLDS], "stopped by"]
-    lines = [header, ["---"] + ["---:"] * (len(header) - 1)]
-    for r in document["results"]:
-        lines.append([r["algo"].upper(), str(r["settings"]["num_envs"]), f"{r['env_steps']:,}",
-                      f"{r['wall_s']:.0f} ({r['eval_s']:.0f})",
-                      f"{100 * r['final_success_rate']:.0f}%",
-                      *[hit(r["thresholds"][str(t)]) for t in THRESHOLDS], r["stopped"]])
-    return "\n".join("| " + " | ".join(line) + " |" for line in lines)
-
-
 def main(argv: list[str]) -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--json", required=True)
@@ -339,12 +307,14 @@ def main(argv: list[str]) -> None:
         results.append(run_algo(algo, env, keys, settings, args.minutes, args.evals))
     document = {"benchmark": "peers", "schema_version": 1,
                 "timestamp": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
-                "device": device_info(), "versions": versions(), "minutes": args.minutes,
+                "device": device_info(),
+                "versions": versions("brax", "jax", "jaxlib", "mujoco-mjx"),
+                "minutes": args.minutes,
                 "eval_targets": args.eval_targets, "eval_seed": args.eval_seed,
                 "results": results}
     Path(args.json).parent.mkdir(parents=True, exist_ok=True)
     Path(args.json).write_text(json.dumps(clean_json(document), indent=2))
-    print(render(document))
+    print(render_peers(document))
 
 
 if __name__ == "__main__":

@@ -19,9 +19,8 @@ from __future__ import annotations
 
 import argparse
 import json
-import platform
+import sys
 import time
-from importlib import metadata
 from pathlib import Path
 
 import jax
@@ -32,18 +31,15 @@ from mjx_ur5.learner.agent import LearnerConfig
 from mjx_ur5.training.config import RunConfig, TrainConfig
 from mjx_ur5.training.loop import init_train_state, make_iteration
 
-
-def device_info() -> dict:
-    dev = jax.devices()[0]
-    cpu = next((line.split(":", 1)[1].strip() for line in
-                Path("/proc/cpuinfo").read_text().splitlines() if line.startswith("model name")),
-               platform.processor())
-    return {"platform": dev.platform, "device_kind": dev.device_kind, "cpu_model": cpu}
+if __package__ in (None, ""):   # run as `python benchmarks/train_sps.py`: the repo root on the path
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+from benchmarks.provenance import device_info  # noqa: E402
+from benchmarks.provenance import versions as _versions  # noqa: E402
 
 
-def versions() -> dict:
-    return {name: metadata.version(name) for name in ("jax", "jaxlib", "mujoco", "mujoco-mjx",
-                                                      "flax", "optax")}
+def versions() -> dict[str, str]:
+    """Versions of the packages that decide training throughput."""
+    return _versions("jax", "jaxlib", "mujoco", "mujoco-mjx", "flax", "optax")
 
 
 def measure(algo: str, num_envs: int, batch_size: int, hidden: int, k: int, ups: float,
