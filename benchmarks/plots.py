@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 from collections import defaultdict
 from collections.abc import Sequence
 from pathlib import Path
@@ -30,6 +31,10 @@ from typing import Any
 from matplotlib.axes import Axes
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
+
+if __package__ in (None, ""):   # run as `python benchmarks/plots.py`: the repo root on the path
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+from benchmarks.report import trainer_name  # noqa: E402
 
 RESULTS = Path(__file__).resolve().parent / "results"
 SUCCESS_TARGET = 0.99
@@ -63,11 +68,6 @@ def device_label(document: Document) -> str:
         return device.get("device_kind") or device["platform"].upper()
     cores = device.get("cpu_cores")
     return f"CPU, {cores} cores" if cores else "CPU"
-
-
-def trainer_label(result: dict[str, Any]) -> str:
-    """A result's trainer: its own name, or Brax's algorithm in capitals."""
-    return result.get("trainer") or f"Brax {result['algo'].upper()}"
 
 
 def _save(figure: Figure, path: Path) -> Path:
@@ -155,11 +155,11 @@ def plot_success_vs_wallclock(documents: Sequence[Document], path: Path) -> Path
             for result in document["results"]:
                 curve = result.get("curve") or []
                 if not curve:
-                    print(f"note: {trainer_label(result)} ({device}) has no curve: not drawn")
+                    print(f"note: {trainer_name(result)} ({device}) has no curve: not drawn")
                     continue
                 style = "--" if document.get("benchmark") == "peers" else "-"
                 axes.plot([point[0] for point in curve], [point[2] for point in curve],
-                          style, marker=".", label=trainer_label(result))
+                          style, marker=".", label=trainer_name(result))
         axes.axvline(TIME_BUDGET_S, color="grey", linestyle="--", linewidth=1)
         axes.axhline(SUCCESS_TARGET, color="grey", linestyle="--", linewidth=1)
         axes.set(xlabel="wall-clock s (compilation included)", ylabel="held-out success rate",
