@@ -94,22 +94,22 @@ def main(argv: list[str]) -> None:
     args = p.parse_args(own)
     if not trainers:
         p.error("name at least one --trainer NAME -- [train.py flags]")
-    results = []
+    blob = {"benchmark": "time_to_success", "schema_version": 1,
+            "timestamp": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+            "device": device_info(), "versions": versions(), "minutes": args.minutes,
+            "results": []}
+    Path(args.json).parent.mkdir(parents=True, exist_ok=True)
     with tempfile.TemporaryDirectory() as tmp:
         root = args.keep_runs or Path(tmp)
         for name, flags in trainers:
             r = run_trainer(name, flags, args.minutes, root)
-            results.append(r)
+            blob["results"].append(r)
+            # Written after every trainer, so a run cut short keeps the trainers it finished.
+            Path(args.json).write_text(json.dumps(blob, indent=2))
             hits = ", ".join(f"{t}: {_fmt(v)}"
                              for t, v in r["thresholds"].items())
             print(f"{name}: final {100 * r['final_success_rate']:.1f}% after "
                   f"{r['wall_s']:.0f} s (compile {r['compile_s']:.0f} s) | {hits}", flush=True)
-    blob = {"benchmark": "time_to_success", "schema_version": 1,
-            "timestamp": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
-            "device": device_info(), "versions": versions(), "minutes": args.minutes,
-            "results": results}
-    Path(args.json).parent.mkdir(parents=True, exist_ok=True)
-    Path(args.json).write_text(json.dumps(blob, indent=2))
 
 
 if __name__ == "__main__":
