@@ -34,3 +34,50 @@ def configure_xla(version: tuple[int, int] | None = None) -> bool:
         return False
     os.environ["XLA_FLAGS"] = CPU_FAST_FLAG
     return True
+
+
+# Persistent XLA compilation cache for train.py and eval.py. Compiling the training iteration
+# is most of a short run's wall-clock (2-core CPU: 22.5 s cold, 7.2 s with a warm cache for a
+# tiny train.py run; what is left is tracing); a second run with the same shapes and settings
+# loads the compiled executables from here instead. JAX keys each entry by the program, the
+# compile options, the device and the jax/jaxlib versions, so a stale entry is never used.
+CACHE_ENV = "MJX_UR5_COMPILE_CACHE"
+
+
+def default_compile_cache() -> str:
+    """``$MJX_UR5_COMPILE_CACHE`` if set (empty: no cache), else ``~/.cache/mjx_ur5/xla``."""
+    if CACHE_ENV in os.environ:
+        return os.environ[CACHE_ENV]
+    return os.path.join(os.path.expanduser("~"), ".cache", "mjx_ur5", "xla")
+
+
+def enable_compile_cache(path: str) -> str | None:
+    """Keep compiled programs under ``path`` (created if missing); '' turns the cache off.
+
+    A user's own ``JAX_COMPILATION_CACHE_DIR`` wins over ``path``. Returns the directory in
+    use, or None. Must run before the first compilation to take effect for it.
+    """
+    import jax  # after configure_xla: importing jax does not start a backend
+
+    if os.environ.get("JAX_COMPILATION_CACHE_DIR"):
+        return os.environ["JAX_COMPILATION_CACHE_DIR"]
+    if not path:
+        return None
+    try:
+        os.makedirs(path, exist_ok=True)
+    except OSError as err:
+        raise ValueError(f"cannot create the compilation cache directory {path!r} ({err}); "
+                         f"pass --compile-cache '' to run without it") from err
+    jax.config.update("jax_compilation_cache_dir", path)
+    # Cache every program that took at least a second to compile (JAX's default threshold);
+    # the training iteration and the evaluator take 8-40 s.
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
+    return path
+
+
+def add_compile_cache_flag(parser) -> None:
+    """``--compile-cache DIR``: a process setting, not part of the run's configuration."""
+    parser.add_argument("--compile-cache", default=default_compile_cache(), metavar="DIR",
+                        help="keep compiled XLA programs here so that a later run with the "
+                             "same settings skips most of its compile time; '' turns it off "
+                             "(env MJX_UR5_COMPILE_CACHE sets the default)")

@@ -7,7 +7,13 @@ the same shapes, and the batched rollouts that several tests inspect are run onc
 
 from __future__ import annotations
 
-import jax
+import os
+
+# train.py and eval.py keep a persistent compilation cache under ~/.cache by default; the tests
+# leave the user's home alone (test_training shares its own cache with its subprocesses).
+os.environ.setdefault("MJX_UR5_COMPILE_CACHE", "")
+
+import jax  # noqa: E402
 import numpy as np
 import pytest
 from support import (

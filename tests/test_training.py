@@ -127,9 +127,12 @@ def template(iterated):
 def cli_run(tmp_path_factory, xla_cache):
     """``python train.py FLAGS`` in a subprocess: the smoke run the other tests reuse."""
     run_dir = tmp_path_factory.mktemp("cli") / "run"
-    proc = subprocess.run([sys.executable, "train.py", *FLAGS, "--run-dir", str(run_dir)],
-                          cwd=REPO, env=_subprocess_env(xla_cache), capture_output=True,
-                          text=True, timeout=900)
+    # The cache reaches this process through the flag (not JAX's own variable).
+    env = {k: v for k, v in _subprocess_env(xla_cache).items()
+           if k != "JAX_COMPILATION_CACHE_DIR"}
+    proc = subprocess.run([sys.executable, "train.py", *FLAGS, "--run-dir", str(run_dir),
+                           "--compile-cache", str(xla_cache)],
+                          cwd=REPO, env=env, capture_output=True, text=True, timeout=900)
     return SimpleNamespace(run_dir=run_dir, proc=proc)
 
 

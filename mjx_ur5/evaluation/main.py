@@ -17,6 +17,7 @@ from pathlib import Path
 
 import jax
 
+from mjx_ur5._xla import add_compile_cache_flag, enable_compile_cache
 from mjx_ur5.checkpoints import CheckpointError
 from mjx_ur5.env.reach import make_env
 from mjx_ur5.evaluation import render as rendering
@@ -73,6 +74,7 @@ def build_parser() -> argparse.ArgumentParser:
                    metavar="EVAL_JSON",
                    help="another eval.py --json report on the same set, e.g. DDPG beside "
                         "TD3, added to the comparison (repeatable)")
+    add_compile_cache_flag(p)
     return p
 
 
@@ -80,6 +82,10 @@ def main(argv: Sequence[str] | None = None, log: Callable[[str], None] = print) 
     """Run ``eval.py`` with ``argv``; returns the exit status (errors exit via SystemExit 2)."""
     parser = build_parser()
     args = parser.parse_args(argv)
+    try:
+        enable_compile_cache(args.compile_cache)
+    except ValueError as err:
+        parser.error(str(err))
     try:
         return _run(args, log)
     except (CheckpointError, ReportError, rendering.RenderError) as err:

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import jax
 
+from mjx_ur5._xla import add_compile_cache_flag, enable_compile_cache
 from mjx_ur5.checkpoints import CheckpointError, locate, read_config
 from mjx_ur5.cli import build_parser, config_from_args
 from mjx_ur5.training.run import TrainingDiverged, train
@@ -14,7 +15,12 @@ def main(argv: list[str]) -> int:
     parser = build_parser("Train DDPG or TD3 on the MJX UR5 reach task of Liu et al. (2021). "
                           f"Defaults shown are those for the backend found ({backend}).",
                           backend)
+    add_compile_cache_flag(parser)
     args = parser.parse_args(argv)
+    try:
+        enable_compile_cache(args.compile_cache)
+    except ValueError as err:
+        parser.error(str(err))
     base = None
     if getattr(args, "resume", False):
         # Resuming continues the saved configuration; only the flags given change it.
@@ -40,3 +46,4 @@ def main(argv: list[str]) -> int:
           f"{100 * result.eval_success_rate:.1f}% on {result.num_eval_targets} targets | "
           f"joint-limit violations {result.limit_violations} | checkpoint {result.checkpoint}")
     return 0
+
