@@ -10,7 +10,7 @@ nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv,noheader | 
 F="--algo ddpg --actor-lr 1e-3 --critic-lr 1e-3 --policy-average 0.01 --time-limit-minutes 0.9 --no-progress"
 for pass in cold warm; do
   t0=$(date +%s.%N)
-  JAX_COMPILATION_CACHE_DIR=/tmp/jcache timeout 100 python3 train.py $F --run-dir /tmp/cache_$pass 2>&1 | grep -i "compiled\|done:"
+  timeout 100 python3 train.py $F --compile-cache /tmp/jcache --run-dir /tmp/cache_$pass 2>&1 | grep -i "compiled\|done:"
   t1=$(date +%s.%N)
   echo "$pass process wall $(python3 -c "print(round($t1-$t0,1))") s" | tee -a "$out/cache_pair.txt"
 done
