@@ -57,7 +57,7 @@ if __package__ in (None, ""):   # run as `python benchmarks/peers.py`: the repo 
     sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from benchmarks import _brax_compat  # noqa: E402
 from benchmarks.provenance import device_info, versions  # noqa: E402
-from benchmarks.report import render_peers  # noqa: E402
+from benchmarks.report import first_crossings, render_peers  # noqa: E402
 from mjx_ur5.env import AutoResetVmap, UR5Reach, make_env, target_set_keys  # noqa: E402
 from mjx_ur5.evaluation.rollout import rollout, summarize  # noqa: E402
 from mjx_ur5.jsonutil import clean_json  # noqa: E402
@@ -277,10 +277,7 @@ def run_algo(algo: str, env: UR5Reach, keys: jax.Array, s: dict, minutes: float,
     run = timed_run(algo, env, keys, s, num_timesteps, epochs + 1,
                     DEADLINE_FACTOR * minutes * 60.0)
     curve = run["curve"]
-    thresholds = {}
-    for t in THRESHOLDS:
-        hit = next((c for c in curve if c[2] >= t), None)
-        thresholds[str(t)] = None if hit is None else {"wall_s": hit[0], "env_steps": hit[1]}
+    thresholds = first_crossings(curve, THRESHOLDS)
     return {"algo": algo, "settings": s, "calibration": cal, "num_timesteps": num_timesteps,
             "stopped": run["stopped"], "wall_s": run["wall_s"], "eval_s": run["eval_s"],
             "env_steps": curve[-1][1], "final_success_rate": curve[-1][2],

@@ -28,6 +28,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+import matplotlib
 from matplotlib.axes import Axes
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
@@ -151,15 +152,17 @@ def plot_success_vs_wallclock(documents: Sequence[Document], path: Path) -> Path
     figure = Figure(figsize=(7 * len(by_device), 4.5))
     panels = figure.subplots(1, len(by_device), squeeze=False)[0]
     for axes, (device, device_documents) in zip(panels, by_device.items()):
-        for document in device_documents:
-            for result in document["results"]:
-                curve = result.get("curve") or []
-                if not curve:
-                    print(f"note: {trainer_name(result)} ({device}) has no curve: not drawn")
-                    continue
-                style = "--" if document.get("benchmark") == "peers" else "-"
-                axes.plot([point[0] for point in curve], [point[2] for point in curve],
-                          style, marker=".", label=trainer_name(result))
+        drawn = [(document, result) for document in device_documents
+                 for result in document["results"] if _has_curve(result, device)]
+        # tab20: enough distinct colours for every trainer of a panel (the default cycle
+        # repeats after ten).
+        colours = matplotlib.colormaps["tab20"].colors
+        for i, (document, result) in enumerate(drawn):
+            curve = result["curve"]
+            style = "--" if document.get("benchmark") == "peers" else "-"
+            axes.plot([point[0] for point in curve], [point[2] for point in curve],
+                      style, marker=".", label=trainer_name(result),
+                      color=colours[i % len(colours)])
         axes.axvline(TIME_BUDGET_S, color="grey", linestyle="--", linewidth=1)
         axes.axhline(SUCCESS_TARGET, color="grey", linestyle="--", linewidth=1)
         axes.set(xlabel="wall-clock s (compilation included)", ylabel="held-out success rate",
@@ -167,8 +170,17 @@ def plot_success_vs_wallclock(documents: Sequence[Document], path: Path) -> Path
         axes.set_xlim(left=0)
         axes.yaxis.set_major_formatter("{x:.0%}")
         axes.grid(True, alpha=0.3)
-        axes.legend(fontsize="small")
+        axes.legend(fontsize="x-small", ncol=2 if len(drawn) > 8 else 1)
     return _save(figure, path)
+
+
+def _has_curve(result: dict, device: str) -> bool:
+    """Whether a result has a line to draw: two evaluations or more (a run stopped by its
+    time limit right after compiling has one)."""
+    points = len(result.get("curve") or [])
+    if points < 2:
+        print(f"note: {trainer_name(result)} ({device}) has {points} evaluation(s): not drawn")
+    return points >= 2
 
 
 PLOTS = (

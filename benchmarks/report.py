@@ -207,6 +207,26 @@ def threshold_keys(results: Sequence[dict[str, Any]]) -> list[str]:
     return sorted(keys, key=float) if keys else list(DEFAULT_THRESHOLDS)
 
 
+def reached(rate: float, threshold: float) -> bool:
+    """Whether a held-out success rate meets ``threshold``.
+
+    Rates are float32 means of per-episode successes, so 99 of 100 was logged as 0.98999995
+    and 90 of 100 is 0.89999998; the 1e-6 slack is far below 1 / n for any set up to 100,000.
+    """
+    return rate >= threshold - 1e-6
+
+
+def first_crossings(curve: Sequence[Sequence[float]],
+                    thresholds: Sequence[float]) -> dict[str, dict[str, Any] | None]:
+    """``{str(t): {"wall_s", "env_steps"} | None}``: the first point of a
+    ``[[wall_s, env_steps, success], ...]`` curve that reached each threshold."""
+    out = {}
+    for t in thresholds:
+        hit = next((point for point in curve if reached(point[2], t)), None)
+        out[str(t)] = None if hit is None else {"wall_s": hit[0], "env_steps": hit[1]}
+    return out
+
+
 def first_reach(result: dict[str, Any], threshold: str) -> dict[str, Any] | None:
     """``{"wall_s", "env_steps"}`` when held-out success first reached ``threshold``, or None.
 
@@ -215,9 +235,7 @@ def first_reach(result: dict[str, Any], threshold: str) -> dict[str, Any] | None
     thresholds = result.get("thresholds") or {}
     if threshold in thresholds:
         return thresholds[threshold]
-    hit = next((point for point in result.get("curve") or [] if point[2] >= float(threshold)),
-               None)
-    return None if hit is None else {"wall_s": hit[0], "env_steps": hit[1]}
+    return first_crossings(result.get("curve") or [], [float(threshold)])[str(float(threshold))]
 
 
 def best_success(result: dict[str, Any]) -> float | None:

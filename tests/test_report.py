@@ -141,6 +141,19 @@ def test_threshold_read_from_curve_when_the_file_has_none():
     assert report.reach_cell(result, "0.9") == "20 s / 200"
 
 
+def test_float32_success_rates_reach_their_own_threshold():
+    """Rates are float32 means: the TD3 CPU run logged 99 of 100 as 0.9899999499320984 and
+    float32(0.9) is 0.8999999761581421; both reach their threshold, one target fewer does not."""
+    logged_99_of_100, f32_90_of_100 = 0.9899999499320984, 0.8999999761581421
+    assert logged_99_of_100 < 0.99 and f32_90_of_100 < 0.9   # the trap the slack is for
+    assert report.reached(logged_99_of_100, 0.99) and report.reached(f32_90_of_100, 0.9)
+    assert not report.reached(0.98, 0.99) and not report.reached(0.989, 0.99)
+    curve = [[10.0, 100, 0.89], [20.0, 200, f32_90_of_100], [30.0, 300, logged_99_of_100]]
+    assert report.first_crossings(curve, (0.9, 0.95, 0.99)) == {
+        "0.9": {"wall_s": 20.0, "env_steps": 200}, "0.95": {"wall_s": 30.0, "env_steps": 300},
+        "0.99": {"wall_s": 30.0, "env_steps": 300}}
+
+
 def test_peers_table():
     text = report.render_peers(PEERS)
     ppo = row_of(text, "Brax PPO")
