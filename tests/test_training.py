@@ -450,6 +450,17 @@ def test_policy_average_moves_by_its_rate():
         _with_train(CFG, policy_average=1.5)
 
 
+def test_policy_average_horizon_in_env_steps():
+    """1 / rate iterations of num_envs x K env steps: the CPU preset's 0.005 at 64 envs x 16
+    spans 204,800 env steps; 0.01 at 4,096 x 16, 6,553,600."""
+    from mjx_ur5.training.config import TrainConfig
+    assert TrainConfig(num_envs=64, policy_average=0.005).policy_average_horizon == \
+        pytest.approx(204_800)
+    assert TrainConfig(num_envs=4096, policy_average=0.01).policy_average_horizon == \
+        pytest.approx(6_553_600)
+    assert TrainConfig(policy_average=0.0).policy_average_horizon == 0.0
+
+
 def test_without_averaging_the_state_keeps_no_policy_copy(tiny_env):
     """policy_average 0: no second copy of the actor in the state (or its checkpoints); the
     evaluated and saved policy is the online actor."""

@@ -45,6 +45,8 @@ class TrainConfig:
     """If > 0: the evaluated and saved policy is an exponential moving average of the actor's
     parameters, moved this fraction towards the online actor after every iteration (the
     online actor still acts and learns); it damps the swings of the final DDPG iterate.
+    Being per iteration, it averages over about num_envs x steps_per_iteration / rate env
+    steps (CPU preset: 205k; 0.01 at 4,096 envs: 6.5M, too slow for a one-minute run).
     0: the online actor itself."""
     normalize_observations: bool = True
     """Standardise observations with running statistics (kept in the checkpoint)."""
@@ -107,6 +109,13 @@ class TrainConfig:
     @property
     def env_steps_per_iteration(self) -> int:
         return self.num_envs * self.steps_per_iteration
+
+    @property
+    def policy_average_horizon(self) -> float:
+        """Env steps the moving-average policy spans (1 / rate iterations); 0 when off."""
+        if self.policy_average <= 0:
+            return 0.0
+        return self.env_steps_per_iteration / self.policy_average
 
 
 @dataclasses.dataclass(frozen=True)

@@ -114,6 +114,9 @@ def train(cfg: RunConfig, log=print) -> TrainResult:
         log(f"compiled the training iteration in {compile_seconds:.1f} s "
             f"({jax.default_backend()}, {tc.num_envs} envs, {tc.steps_per_iteration} steps and "
             f"{tc.updates_per_iteration} updates per iteration)")
+        if tc.policy_average > 0:
+            log(f"saving a moving average of the actor ({tc.policy_average:g} per iteration: "
+                f"about the last {tc.policy_average_horizon:,.0f} env steps)")
         result = _loop(cfg, state, iteration, evaluator_future, checkpointer, metrics_log,
                        run_dir, t_start, t0, log)
     result.compile_seconds = compile_seconds
