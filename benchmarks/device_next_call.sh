@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # The next device-tool call, prepared but not run (session 3's device time went on failed
 # machine starts). Run from the repo root with carry [".whl"] (../shared/tools/device-wheels.sh);
-# about 9.5 minutes on one H100. Lessons of session 3 built in: hosts compile the iteration in
+# about 8.5 minutes on one H100. Lessons of session 3 built in: hosts compile the iteration in
 # 21-58 s, so each run gets 1.5 minutes and the 60-s mark is read off its curve; the
 # moving-average rate is chosen for a ~330k-env-step horizon at each env count (0.01 at 4,096
 # envs averaged over 6.5M steps and lagged badly).
@@ -26,4 +26,6 @@ for pass in cold warm; do
   echo "$pass process wall $(python3 -c "print(round($t1-$t0,1))") s" | tee -a "$out/cache_pair.txt"
 done
 (cd /tmp && tar czf $out/cache_pair.tgz cache_*/metrics.csv cache_*/summary.json)
-timeout 100 python3 benchmarks/peers.py --json $out/peers_gpu_ppo.json --minutes 1.0 --algos ppo --num-envs 4096 --eval-targets 1000 --evals 10 2>&1 | grep -v -i "warp\|tensorboardx" | tail -4
+# Brax PPO on the GPU needs a call of its own (calibration + 1.5 min + compile > what is left):
+#   python3 benchmarks/peers.py --json $OUT/peers_gpu.json --minutes 1.5 --algos ppo \
+#       --num-envs 4096 --eval-targets 1000 --evals 12
