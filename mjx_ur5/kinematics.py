@@ -110,3 +110,45 @@ def reach_down_ik(
             q[3] = -np.pi / 2 - q[1] - q[2]
             solutions.append(q)
     return np.array(solutions).reshape(-1, 6)
+
+
+def task_sites(q, xp=np, tool_length: float = GRIPPER_LENGTH):
+    """The poses the reach task reads, for joint angles ``q`` (6,) in numpy or ``jax.numpy``.
+
+    Returns (elbow (3,), wrist_2 (3,), end-effector position (3,), end-effector rotation
+    (3, 3)): the origins of DH frames 2 and 4 and ``forward_kinematics(q)``. The frames are
+    chained column by column with elementwise products only (each link's alpha is a constant,
+    so the terms it zeroes are never formed): under ``jax.vmap`` this stays a few fused
+    elementwise kernels, where 4x4 matrix products became batched dots that ran slower than
+    ``mjx.kinematics`` on the CPU. The env checks the result against C MuJoCo before using it
+    (``UR5Reach.dh_sites``).
+    """
+    one, zero = xp.ones_like(q[0]), xp.zeros_like(q[0])
+    x, y, z = xp.stack([one, zero, zero]), xp.stack([zero, one, zero]), \
+        xp.stack([zero, zero, one])   # columns of the frame's rotation
+    p = xp.stack([zero, zero, zero])
+    origins = []
+    for i in range(6):
+        ct, st = xp.cos(q[i]), xp.sin(q[i])
+        ca, sa = round(float(np.cos(DH_ALPHA[i])), 12), round(float(np.sin(DH_ALPHA[i])), 12)
+        # Rz(theta): the new x and y before the twist about x.
+        x_new = x * ct + y * st
+        y_rot = y * ct - x * st
+        # Tz(d) Tx(a): the origin moves along the old z and the new x.
+        p = p + DH_D[i] * z + DH_A[i] * x_new
+        # Rx(alpha): y' = ca y + sa z, z' = -sa y + ca z (alpha is 0 or +-pi/2 for the UR5).
+        y_new = _combine(ca, y_rot, sa, z)
+        z = _combine(-sa, y_rot, ca, z)
+        x, y = x_new, y_new
+        origins.append(p)
+    rotation = xp.stack([x, y, z], axis=1)
+    return origins[1], origins[3], p + tool_length * z, rotation
+
+
+def _combine(a: float, u, b: float, v):
+    """a u + b v for constants a and b, leaving out a term whose constant is 0."""
+    if a == 0.0:
+        return b * v
+    if b == 0.0:
+        return a * u
+    return a * u + b * v

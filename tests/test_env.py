@@ -64,6 +64,58 @@ def test_observation_layout(random_rollout):
                                    [np.linalg.norm(goal - ref["end_effector"])], atol=1e-5)
 
 
+def _c_mujoco_sites(env, q):
+    """(elbow, wrist_2, end effector, tool z axis) of C MuJoCo's mj_kinematics at arm q (6,)."""
+    import mujoco
+    m = env.mj_model
+    d = mujoco.MjData(m)
+    d.qpos[env.arm_qpos_index] = q
+    mujoco.mj_kinematics(m, d)
+    sid = lambda n: mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SITE, n)  # noqa: E731
+    ee = sid("end_effector")
+    return (d.site_xpos[sid("elbow")].copy(), d.site_xpos[sid("wrist_2")].copy(),
+            d.site_xpos[ee].copy(), d.site_xmat[ee].reshape(3, 3)[:, 2].copy())
+
+
+def test_observation_and_orientation_match_c_mujoco(random_rollout):
+    """Obs sites, goal distance and tool orientation of reset and stepped states against
+    C MuJoCo's own kinematics of the same angles (independent of the DH chain the env uses)."""
+    batch, rollout = random_rollout
+    assert batch.env.dh_sites
+    qpos, target, obs = _subsample(rollout, every=40)
+    orient = np.concatenate([rollout.first["metrics"]["orientation_error"][None],
+                             rollout.steps["metrics"]["orientation_error"][::40]]).reshape(-1)
+    for q, goal, o, err in zip(qpos, target, obs, orient, strict=True):
+        elbow, wrist_2, ee, z = _c_mujoco_sites(batch.env, q)
+        np.testing.assert_allclose(o[OBS_SLICES["elbow_position"]], elbow, atol=1e-5)
+        np.testing.assert_allclose(o[OBS_SLICES["wrist_2_position"]], wrist_2, atol=1e-5)
+        np.testing.assert_allclose(o[16], np.linalg.norm(goal - ee), atol=1e-5)
+        np.testing.assert_allclose(err, np.linalg.norm(z - [0.0, 0.0, -1.0]), atol=1e-5)
+
+
+def test_a_scene_off_the_dh_chain_falls_back_to_mjx_kinematics(tmp_path):
+    """A base moved 0.1 m along x breaks the DH shortcut: the env detects it from C MuJoCo and
+    computes its sites with mjx.kinematics, so the observation stays right."""
+    from mjx_ur5.env.config import SCENE_DIR
+    (tmp_path / "reach.xml").write_text((SCENE_DIR / "reach.xml").read_text())
+    arm = (SCENE_DIR / "ur5.xml").read_text()
+    assert arm.count('<body name="base" childclass="ur5">') == 1
+    (tmp_path / "ur5.xml").write_text(arm.replace('<body name="base" childclass="ur5">',
+                                                  '<body name="base" childclass="ur5" '
+                                                  'pos="0.1 0 0">'))
+    moved = make_env(scene=str(tmp_path / "reach.xml"))
+    assert not moved.dh_sites
+    state = jax.jit(moved.reset)(jax.random.PRNGKey(3))
+    q = np.asarray(state.pipeline_state.qpos)[moved.arm_qpos_index]
+    elbow, wrist_2, ee, _ = _c_mujoco_sites(moved, q)
+    obs = np.asarray(state.obs)
+    np.testing.assert_allclose(obs[OBS_SLICES["elbow_position"]], elbow, atol=1e-5)
+    np.testing.assert_allclose(obs[OBS_SLICES["wrist_2_position"]], wrist_2, atol=1e-5)
+    goal = np.asarray(state.pipeline_state.mocap_pos[0])
+    np.testing.assert_allclose(obs[16], np.linalg.norm(goal - ee), atol=1e-5)
+    assert abs(elbow[0] - kinematics.elbow_position(q)[0] - 0.1) < 1e-9  # really moved
+
+
 # --- reward, eqs. (1)-(5) -------------------------------------------------------------------
 # (d_p, d_c, |o_e - o_d|) -> (r_d, r_o, r_a, r_k) with the defaults r_ah = 0.02, r_ap = 1,
 # o_th = 0.1, r_op = 0.001, r_th = 0.01, r_j = 0.005.

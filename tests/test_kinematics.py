@@ -116,3 +116,19 @@ def test_default_ranges_leave_one_tool_down_branch_with_margin():
     assert second_branch > 0.2 * len(points), second_branch
     # No azimuth needs the pan near an end of its range: the wrapped pan is within pi.
     assert cfg.allowable_low[0] <= -1.5 * np.pi + 1e-9 and cfg.allowable_high[0] >= 1.5 * np.pi
+
+
+def test_task_sites_equal_the_dh_model_in_numpy_and_jax():
+    """task_sites (the env's traced kinematics) against dh_frames / forward_kinematics."""
+    import jax
+    import jax.numpy as jnp
+    rng = np.random.default_rng(7)
+    traced = jax.jit(lambda q: kinematics.task_sites(q, jnp))
+    for q in rng.uniform(-np.pi, np.pi, (8, 6)):
+        tool = kinematics.forward_kinematics(q)
+        want = (kinematics.elbow_position(q), kinematics.wrist_2_position(q), tool[:3, 3],
+                tool[:3, :3])
+        for got, ref in zip(kinematics.task_sites(q), want, strict=True):
+            np.testing.assert_allclose(got, ref, atol=1e-12)
+        for got, ref in zip(traced(jnp.asarray(q, jnp.float32)), want, strict=True):
+            np.testing.assert_allclose(np.asarray(got), ref, atol=2e-6)   # float32

@@ -26,6 +26,7 @@ import numpy as np
 from brax.envs.base import Env, State
 from mujoco import mjx
 
+from mjx_ur5 import kinematics
 from mjx_ur5.env import targets
 from mjx_ur5.env.config import EnvConfig, scene_path
 
@@ -93,6 +94,8 @@ class UR5Reach(Env):
         self._held_ctrl_index = np.array([actuator_of(n) for n in cfg.held_joints], dtype=int)
         site = lambda n: mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SITE, n)  # noqa: E731
         self._elbow, self._wrist_2, self._ee = site("elbow"), site("wrist_2"), site("end_effector")
+        self.dh_sites = dh_sites_match(m, self.arm_qpos_index,
+                                       (self._elbow, self._wrist_2, self._ee))
         self._low = jnp.asarray(cfg.allowable_low, dtype=jnp.float32)
         self._high = jnp.asarray(cfg.allowable_high, dtype=jnp.float32)
         self._held = jnp.asarray(cfg.held_positions, dtype=jnp.float32)
@@ -118,7 +121,7 @@ class UR5Reach(Env):
         q = targets.sample_start(k_start, self.cfg)
         qpos = self._data0.qpos.at[self._q_index].set(q).at[self._held_q_index].set(self._held)
         data = self._data0.replace(qpos=qpos, ctrl=self._ctrl(self._data0.ctrl, q))
-        data = mjx.kinematics(self.mjx_model, data)
+        data = self._kinematics(data)
         target = targets.sample_target(k_target, self.cfg, data.site_xpos[self._ee])
         data = data.replace(mocap_pos=data.mocap_pos.at[0].set(target))
         distance = self._distance(data)
@@ -156,7 +159,7 @@ class UR5Reach(Env):
         data = jax.lax.fori_loop(0, cfg.physics_substeps,
                                  lambda _, d: mjx.step(self.mjx_model, d), data)
         data, stops = self._hard_stop(data)
-        data = mjx.kinematics(self.mjx_model, data)
+        data = self._kinematics(data)
 
         d_p = state.info["distance"]
         d_c = self._distance(data)
@@ -213,6 +216,26 @@ class UR5Reach(Env):
         return ctrl.at[self._ctrl_index].set(joint_target).at[self._held_ctrl_index].set(
             self._held)
 
+    def _kinematics(self, data: mjx.Data) -> mjx.Data:
+        """The task's site poses for ``data.qpos``: by UR's DH chain where it matches the scene
+        (``dh_sites``), else by ``mjx.kinematics``.
+
+        With the DH chain only the elbow, wrist-2 and end-effector sites are brought up to
+        date; the other derived fields of ``data`` (body poses, other sites) stay those of the
+        last physics substep (of ``mjx.make_data`` after a reset), which every ``mjx.step``
+        recomputes before it uses them. Call ``mjx.kinematics`` for a fully consistent Data.
+        Measured on the 2-core CPU at 64 envs (both kinematics calls dropped, an upper bound):
+        the auto-reset step compiles in 4.2 s instead of 7.4 s and runs 41% faster.
+        """
+        if not self.dh_sites:
+            return mjx.kinematics(self.mjx_model, data)
+        elbow, wrist_2, ee, ee_rot = kinematics.task_sites(data.qpos[self.arm_qpos_index],
+                                                           jnp)
+        sites = jnp.array([self._elbow, self._wrist_2, self._ee])
+        site_xpos = data.site_xpos.at[sites].set(jnp.stack([elbow, wrist_2, ee]))
+        site_xmat = data.site_xmat.at[self._ee].set(ee_rot.reshape(data.site_xmat.shape[1:]))
+        return data.replace(site_xpos=site_xpos, site_xmat=site_xmat)
+
     def _distance(self, data: mjx.Data) -> jax.Array:
         return jnp.linalg.norm(self.target(data) - self.end_effector(data))
 
@@ -239,6 +262,31 @@ class UR5Reach(Env):
             self.joint_angles(data), elbow, wrist_2, goal - elbow, goal - wrist_2,
             self._distance(data)[None],
         ])
+
+
+def dh_sites_match(model: mujoco.MjModel, arm_qpos_index: np.ndarray,
+                   site_ids: tuple[int, int, int], samples: int = 32, tol: float = 1e-9) -> bool:
+    """Whether ``kinematics.task_sites`` reproduces the scene's elbow, wrist-2 and
+    end-effector sites (C MuJoCo's ``mj_kinematics``) at ``samples`` random arm poses and
+    the model's own pose, to ``tol`` metres (and ``tol`` in the end-effector rotation).
+
+    True for ``scenes/ur5.xml`` (built on UR's DH frames); a scene with another arm or
+    another base placement gets False, and the env then uses ``mjx.kinematics``.
+    """
+    data = mujoco.MjData(model)
+    rng = np.random.default_rng(0)
+    poses = [data.qpos[arm_qpos_index].copy()] + \
+        [rng.uniform(-np.pi, np.pi, 6) for _ in range(samples)]
+    elbow, wrist_2, ee = site_ids
+    for q in poses:
+        data.qpos[arm_qpos_index] = q
+        mujoco.mj_kinematics(model, data)
+        want = kinematics.task_sites(np.asarray(q, np.float64))
+        got = (data.site_xpos[elbow], data.site_xpos[wrist_2], data.site_xpos[ee],
+               data.site_xmat[ee].reshape(3, 3))
+        if any(np.abs(w - g).max() > tol for w, g in zip(want, got)):
+            return False
+    return True
 
 
 def make_env(cfg: EnvConfig | None = None, **overrides) -> UR5Reach:
