@@ -224,8 +224,8 @@ class UR5Reach(Env):
         date; the other derived fields of ``data`` (body poses, other sites) stay those of the
         last physics substep (of ``mjx.make_data`` after a reset), which every ``mjx.step``
         recomputes before it uses them. Call ``mjx.kinematics`` for a fully consistent Data.
-        Measured on the 2-core CPU at 64 envs (both kinematics calls dropped, an upper bound):
-        the auto-reset step compiles in 4.2 s instead of 7.4 s and runs 41% faster.
+        Measured on the 2-core CPU (paired runs against mjx.kinematics): the CPU preset's
+        training iteration compiles in 6.6-6.7 s instead of 11.5-11.9 s, at the same speed.
         """
         if not self.dh_sites:
             return mjx.kinematics(self.mjx_model, data)
