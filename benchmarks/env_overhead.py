@@ -199,7 +199,7 @@ def main() -> None:
         "schema_version": 1,
         "timestamp": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
         "device": env_sps.device_info(),
-        "versions": env_sps.versions(),
+        "versions": env_sps.versions(env_sps.ENV_PACKAGES),
         "xla_flags": os.environ.get("XLA_FLAGS"),
         "settings": {key: value for key, value in vars(args).items() if key != "json"},
         "results": [measure(n, args) for n in args.num_envs],

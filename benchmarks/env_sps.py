@@ -95,15 +95,7 @@ from mjx_ur5.env import AutoResetVmap, EnvConfig, make_env  # noqa: E402
 
 if __package__ in (None, ""):   # run as `python benchmarks/env_sps.py`: the repo root on the path
     sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-from benchmarks.provenance import device_info  # noqa: E402
-from benchmarks.provenance import versions as _versions  # noqa: E402
-
-PACKAGES = ("jax", "jaxlib", "mujoco", "mujoco-mjx")
-
-
-def versions() -> dict[str, str]:
-    """Versions of Python and of the packages that decide the speed."""
-    return _versions(*PACKAGES)
+from benchmarks.provenance import ENV_PACKAGES, device_info, versions  # noqa: E402
 
 # XLA_FLAGS for the child without the CPU flag: set, so mjx_ur5 leaves it alone; empty, so
 # every XLA option keeps its default.
@@ -371,7 +363,7 @@ def worker_main(args: argparse.Namespace) -> None:
     """``--worker``: measure ``args.num_envs`` in this process and write what ran where."""
     document = {
         "device": device_info(),
-        "versions": versions(),
+        "versions": versions(ENV_PACKAGES),
         "xla_flags": os.environ.get("XLA_FLAGS"),
         "xla_flags_set_by_mjx_ur5": XLA_FLAGS_FROM_CALLER is None and "XLA_FLAGS" in os.environ,
         "results": [],

@@ -56,7 +56,7 @@ import mjx_ur5  # noqa: F401  (XLA flag before JAX starts)
 if __package__ in (None, ""):   # run as `python benchmarks/peers.py`: the repo root on the path
     sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from benchmarks import _brax_compat  # noqa: E402
-from benchmarks.provenance import device_info, versions  # noqa: E402
+from benchmarks.provenance import PEER_PACKAGES, device_info, versions  # noqa: E402
 from benchmarks.report import first_crossings, render_peers  # noqa: E402
 from mjx_ur5.env import AutoResetVmap, UR5Reach, make_env, target_set_keys  # noqa: E402
 from mjx_ur5.evaluation.rollout import rollout, summarize  # noqa: E402
@@ -305,7 +305,7 @@ def main(argv: list[str]) -> None:
     document = {"benchmark": "peers", "schema_version": 1,
                 "timestamp": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
                 "device": device_info(),
-                "versions": versions("brax", "jax", "jaxlib", "mujoco-mjx"),
+                "versions": versions(PEER_PACKAGES),
                 "minutes": args.minutes,
                 "eval_targets": args.eval_targets, "eval_seed": args.eval_seed,
                 "results": results}

@@ -34,8 +34,16 @@ def device_info() -> dict[str, Any]:
     }
 
 
-def versions(*packages: str) -> dict[str, str]:
-    """Python's version and each package's ("not installed" when absent)."""
+# The packages that decide each benchmark's numbers.
+ENV_PACKAGES = ("jax", "jaxlib", "mujoco", "mujoco-mjx")
+TRAINING_PACKAGES = (*ENV_PACKAGES, "flax", "optax")
+PEER_PACKAGES = ("brax", "jax", "jaxlib", "mujoco-mjx")
+
+
+def versions(packages: tuple[str, ...]) -> dict[str, str]:
+    """Python's version and each of ``packages``' ("not installed" when absent)."""
+    if not packages:
+        raise ValueError("name the packages whose versions the results depend on")
     found = {"python": platform.python_version()}
     for package in packages:
         try:

@@ -32,7 +32,7 @@ import jax
 import mjx_ur5  # noqa: F401  (XLA flag before JAX starts)
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # run as a script: find benchmarks/
-from benchmarks.provenance import device_info, versions  # noqa: E402
+from benchmarks.provenance import TRAINING_PACKAGES, device_info, versions  # noqa: E402
 from benchmarks.report import first_crossings  # noqa: E402
 from mjx_ur5.cli import build_parser, config_from_args  # noqa: E402
 from mjx_ur5.training.records import METRICS_CSV, read_metrics  # noqa: E402
@@ -139,7 +139,7 @@ def main(argv: list[str]) -> None:
             p.error(str(err))
     blob = {"benchmark": "time_to_success", "schema_version": 1,
             "timestamp": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
-            "device": device_info(), "versions": versions(),
+            "device": device_info(), "versions": versions(TRAINING_PACKAGES),
             "minutes": args.minutes if trainers else None, "results": finished,
             **({"note": args.note} if args.note else {})}
     Path(args.json).parent.mkdir(parents=True, exist_ok=True)

@@ -33,13 +33,7 @@ from mjx_ur5.training.loop import init_train_state, make_iteration
 
 if __package__ in (None, ""):   # run as `python benchmarks/train_sps.py`: the repo root on the path
     sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-from benchmarks.provenance import device_info  # noqa: E402
-from benchmarks.provenance import versions as _versions  # noqa: E402
-
-
-def versions() -> dict[str, str]:
-    """Versions of the packages that decide training throughput."""
-    return _versions("jax", "jaxlib", "mujoco", "mujoco-mjx", "flax", "optax")
+from benchmarks.provenance import TRAINING_PACKAGES, device_info, versions  # noqa: E402
 
 
 def measure(algo: str, num_envs: int, batch_size: int, hidden: int, k: int, ups: float,
@@ -103,7 +97,7 @@ def main() -> None:
                       f"updates/s | {r['update_ms']:.2f} ms/update", flush=True)
     blob = {"benchmark": "train_sps", "schema_version": 1,
             "timestamp": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
-            "device": device_info(), "versions": versions(),
+            "device": device_info(), "versions": versions(TRAINING_PACKAGES),
             "settings": {k: v for k, v in vars(args).items() if k != "json"},
             "results": results}
     Path(args.json).parent.mkdir(parents=True, exist_ok=True)

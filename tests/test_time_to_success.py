@@ -42,6 +42,8 @@ def test_from_run_reads_the_curve_and_crossings(tmp_path):
                           "--note", "fixture"])
     doc = json.loads(out.read_text())
     assert doc["minutes"] is None and doc["note"] == "fixture"
+    # The versions that decide training numbers, not Python's alone.
+    assert {"python", "jax", "jaxlib", "mujoco-mjx", "flax", "optax"} <= set(doc["versions"])
     (r,) = doc["results"]
     assert r["trainer"] == "mine" and r["compile_s"] == 12.5 and r["wall_s"] == 92.0
     assert r["config"] == {"kind": "x"} and r["flags"] == []
@@ -74,3 +76,10 @@ def test_from_run_bad_input_is_one_line(tmp_path, capsys, spec, message):
     err = capsys.readouterr().err
     assert message in err and "Traceback" not in err
     assert not (tmp_path / "o.json").exists()
+
+
+def test_versions_need_the_packages_named():
+    from benchmarks.provenance import versions
+    with pytest.raises(ValueError, match="name the packages"):
+        versions(())
+    assert versions(("jax",))["jax"] != "not installed"
