@@ -75,9 +75,6 @@ def from_run(name: str, path: Path) -> dict:
         raise ValueError(f"--from-run {name}={path}: no summary JSON at {summary} (the run "
                          f"did not finish, or copy its summary.json beside the CSV)")
     info = json.loads(summary.read_text())
-    with tempfile.TemporaryDirectory() as tmp:   # read_metrics takes a run directory
-        (Path(tmp) / METRICS_CSV).write_bytes(metrics.read_bytes())
-        m = read_metrics(Path(tmp))
     config = path / "config.json" if path.is_dir() else None
     return {"trainer": name, "flags": [], "source": str(path),
             "compile_s": info["compile_seconds"], "wall_s": info["wall_seconds"],
@@ -85,7 +82,7 @@ def from_run(name: str, path: Path) -> dict:
             "num_eval_targets": info["num_eval_targets"],
             **({"config": json.loads(config.read_text())} if config and config.is_file()
                else {}),
-            **crossings(m)}
+            **crossings(read_metrics(metrics))}
 
 
 def _fmt(hit: dict | None) -> str:

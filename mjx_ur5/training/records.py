@@ -55,9 +55,11 @@ class MetricsLog:
             self.tb.close()
 
 
-def read_metrics(run_dir: Path) -> dict[str, np.ndarray]:
-    """The metrics CSV as float columns (missing cells as NaN)."""
-    with (run_dir / METRICS_CSV).open() as f:
+def read_metrics(path: Path) -> dict[str, np.ndarray]:
+    """The metrics CSV (a run directory's, or a CSV file itself) as float columns (missing
+    cells as NaN)."""
+    path = Path(path)
+    with (path / METRICS_CSV if path.is_dir() else path).open() as f:
         rows = list(csv.DictReader(f))
     return {k: np.array([float(r[k]) if r.get(k) not in (None, "") else math.nan
                          for r in rows]) for k in COLUMNS}
