@@ -68,10 +68,9 @@ def enable_compile_cache(path: str) -> str | None:
     except OSError as err:
         raise ValueError(f"cannot create the compilation cache directory {path!r} ({err}); "
                          f"pass --compile-cache '' to run without it") from err
+    # JAX caches every program that took at least a second to compile (its default); the
+    # training iteration and the evaluator take 6-58 s.
     jax.config.update("jax_compilation_cache_dir", path)
-    # Cache every program that took at least a second to compile (JAX's default threshold);
-    # the training iteration and the evaluator take 8-40 s.
-    jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
     return path
 
 
@@ -81,3 +80,12 @@ def add_compile_cache_flag(parser) -> None:
                         help="keep compiled XLA programs here so that a later run with the "
                              "same settings skips most of its compile time; '' turns it off "
                              "(env MJX_UR5_COMPILE_CACHE sets the default)")
+
+
+def apply_compile_cache(parser, args) -> None:
+    """``enable_compile_cache(args.compile_cache)``; a bad directory is ``parser``'s one-line
+    error (exit 2)."""
+    try:
+        enable_compile_cache(args.compile_cache)
+    except ValueError as err:
+        parser.error(str(err))

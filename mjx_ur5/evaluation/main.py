@@ -17,7 +17,7 @@ from pathlib import Path
 
 import jax
 
-from mjx_ur5._xla import add_compile_cache_flag, enable_compile_cache
+from mjx_ur5._xla import add_compile_cache_flag, apply_compile_cache
 from mjx_ur5.checkpoints import CheckpointError
 from mjx_ur5.env.reach import make_env
 from mjx_ur5.evaluation import render as rendering
@@ -82,10 +82,7 @@ def main(argv: Sequence[str] | None = None, log: Callable[[str], None] = print) 
     """Run ``eval.py`` with ``argv``; returns the exit status (errors exit via SystemExit 2)."""
     parser = build_parser()
     args = parser.parse_args(argv)
-    try:
-        enable_compile_cache(args.compile_cache)
-    except ValueError as err:
-        parser.error(str(err))
+    apply_compile_cache(parser, args)
     try:
         return _run(args, log)
     except (CheckpointError, ReportError, rendering.RenderError) as err:

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import jax
 
-from mjx_ur5._xla import add_compile_cache_flag, enable_compile_cache
+from mjx_ur5._xla import add_compile_cache_flag, apply_compile_cache
 from mjx_ur5.checkpoints import CheckpointError, locate, read_config
 from mjx_ur5.cli import build_parser, config_from_args
 from mjx_ur5.training.run import TrainingDiverged, train
@@ -17,10 +17,7 @@ def main(argv: list[str]) -> int:
                           backend)
     add_compile_cache_flag(parser)
     args = parser.parse_args(argv)
-    try:
-        enable_compile_cache(args.compile_cache)
-    except ValueError as err:
-        parser.error(str(err))
+    apply_compile_cache(parser, args)
     base = None
     if getattr(args, "resume", False):
         # Resuming continues the saved configuration; only the flags given change it.
@@ -46,4 +43,3 @@ def main(argv: list[str]) -> int:
           f"{100 * result.eval_success_rate:.1f}% on {result.num_eval_targets} targets | "
           f"joint-limit violations {result.limit_violations} | checkpoint {result.checkpoint}")
     return 0
-
