@@ -94,8 +94,8 @@ class UR5Reach(Env):
         self._held_ctrl_index = np.array([actuator_of(n) for n in cfg.held_joints], dtype=int)
         site = lambda n: mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SITE, n)  # noqa: E731
         self._elbow, self._wrist_2, self._ee = site("elbow"), site("wrist_2"), site("end_effector")
-        self.dh_sites = dh_sites_match(m, self.arm_qpos_index,
-                                       (self._elbow, self._wrist_2, self._ee))
+        self._task_site_ids = np.array([self._elbow, self._wrist_2, self._ee])
+        self.dh_sites = dh_sites_match(m, self.arm_qpos_index, tuple(self._task_site_ids))
         self._low = jnp.asarray(cfg.allowable_low, dtype=jnp.float32)
         self._high = jnp.asarray(cfg.allowable_high, dtype=jnp.float32)
         self._held = jnp.asarray(cfg.held_positions, dtype=jnp.float32)
@@ -231,9 +231,8 @@ class UR5Reach(Env):
             return mjx.kinematics(self.mjx_model, data)
         elbow, wrist_2, ee, ee_rot = kinematics.task_sites(data.qpos[self.arm_qpos_index],
                                                            jnp)
-        sites = jnp.array([self._elbow, self._wrist_2, self._ee])
-        site_xpos = data.site_xpos.at[sites].set(jnp.stack([elbow, wrist_2, ee]))
-        site_xmat = data.site_xmat.at[self._ee].set(ee_rot.reshape(data.site_xmat.shape[1:]))
+        site_xpos = data.site_xpos.at[self._task_site_ids].set(jnp.stack([elbow, wrist_2, ee]))
+        site_xmat = data.site_xmat.at[self._ee].set(ee_rot)
         return data.replace(site_xpos=site_xpos, site_xmat=site_xmat)
 
     def _distance(self, data: mjx.Data) -> jax.Array:
