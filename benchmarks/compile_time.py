@@ -1,0 +1,173 @@
+"""Where a training run's start-up goes, phase by phase, under several XLA flag sets.
+
+    python benchmarks/compile_time.py --json PATH [--xla-flags default "--xla_gpu_autotune_level=0"]
+        [--iterations 10] [-- train.py flags]
+
+On a GPU most of a one-minute training run can be start-up: session 3's H100 host compiled the
+iteration in 42-58 s. This script splits start-up into its phases and measures each apart, in
+a fresh process per XLA flag set (``XLA_FLAGS`` is read once, when the backend starts), so the
+sets are compared side by side in one run:
+
+  backend_s            first ``jax.devices()`` (client and device start-up)
+  env_s                ``make_env`` (model load, MJX model, the DH-site check)
+  init_s               ``init_train_state`` (trace, compile and run of the reset jit)
+  iteration_lower_s    tracing and lowering the training iteration
+  iteration_compile_s  XLA compiling it
+  eval_lower_s / eval_compile_s   the same for the held-out evaluator
+  first_iteration_s    its first call (learning_starts forced to 0, so the updates run)
+then ``--iterations`` calls are timed for env steps/s and updates/s (a flag set that compiles
+faster but runs slower shows up here), and one evaluation call (``eval_s``).
+``startup_s`` is what ``train.py`` pays before its first iteration: init + lowering + the
+larger of the two compiles (train.py compiles the evaluator in a thread beside the iteration).
+
+``default`` means XLA_FLAGS unset, so mjx_ur5 chooses (its CPU flag on jaxlib 0.5-0.10);
+any other value is put into XLA_FLAGS as given. The settings are train.py's flags after ``--``
+(default: the backend's preset). Never uses a compilation cache.
+
+JSON (schema_version 1): {"benchmark": "compile_time", "device", "versions", "settings",
+"results": [{"xla_flags", "backend_s", "env_s", "init_s", "iteration_lower_s",
+"iteration_compile_s", "eval_lower_s", "eval_compile_s", "first_iteration_s", "startup_s",
+"iteration_ms", "env_steps_per_s", "updates_per_s", "eval_s"} | {"xla_flags", "error"}]}
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import os
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+DEFAULT = "default"
+
+
+def worker(out: Path, train_flags: list[str], iterations: int) -> None:
+    """Measure every phase in this process and write one result to ``out``."""
+    t0 = time.perf_counter()
+    import jax
+
+    import mjx_ur5  # noqa: F401  (XLA flag before JAX starts)
+    from mjx_ur5.checkpoints import abstract
+    from mjx_ur5.cli import build_parser, config_from_args
+    from mjx_ur5.env.reach import make_env
+    from mjx_ur5.training.loop import init_train_state, make_iteration
+    from mjx_ur5.training.run import make_evaluator
+
+    os.environ.pop("JAX_COMPILATION_CACHE_DIR", None)
+    r: dict = {"xla_flags": os.environ.get("XLA_FLAGS"), "import_s": time.perf_counter() - t0}
+
+    def timed(name, fn):
+        t = time.perf_counter()
+        value = fn()
+        if name in ("init_s", "first_iteration_s", "eval_s"):
+            jax.block_until_ready(value)
+        r[name] = time.perf_counter() - t
+        return value
+
+    timed("backend_s", jax.devices)
+    backend = jax.default_backend()
+    args = build_parser("compile_time", backend).parse_args(train_flags)
+    cfg = config_from_args(args, backend)
+    cfg = dataclasses.replace(cfg, train=dataclasses.replace(cfg.train, learning_starts=0))
+    env = timed("env_s", lambda: make_env(cfg.env))
+    state = timed("init_s", lambda: init_train_state(env, cfg))
+    lowered = timed("iteration_lower_s", lambda: make_iteration(env, cfg).lower(state))
+    iteration = timed("iteration_compile_s", lowered.compile)
+    evaluate = make_evaluator(env, cfg)
+    eval_args = abstract((state.policy, state.normalizer))
+    eval_lowered = timed("eval_lower_s", lambda: evaluate.lower(*eval_args))
+    evaluate = timed("eval_compile_s", eval_lowered.compile)
+    state, _ = timed("first_iteration_s", lambda: iteration(state))
+    t = time.perf_counter()
+    for _ in range(iterations):
+        state, metrics = iteration(state)
+    jax.block_until_ready((state, metrics))
+    seconds = time.perf_counter() - t
+    timed("eval_s", lambda: evaluate(state.policy, state.normalizer))
+    tc = cfg.train
+    r.update(
+        startup_s=r["init_s"] + r["iteration_lower_s"] + r["eval_lower_s"]
+        + max(r["iteration_compile_s"], r["eval_compile_s"]),
+        iteration_ms=1e3 * seconds / iterations,
+        env_steps_per_s=iterations * tc.env_steps_per_iteration / seconds,
+        updates_per_s=iterations * tc.updates_per_iteration / seconds,
+        num_envs=tc.num_envs, batch_size=tc.batch_size,
+        steps_per_iteration=tc.steps_per_iteration,
+        updates_per_iteration=tc.updates_per_iteration, algo=cfg.learner.algo,
+        hidden=list(cfg.learner.actor_hidden), num_eval_targets=tc.num_eval_targets)
+    out.write_text(json.dumps(r))
+
+
+def run_set(flags: str, train_flags: list[str], iterations: int, timeout: float) -> dict:
+    """One flag set in a fresh process: its result, or what went wrong."""
+    env = dict(os.environ)
+    env.pop("XLA_FLAGS", None)
+    if flags != DEFAULT:
+        env["XLA_FLAGS"] = flags
+    with tempfile.TemporaryDirectory() as tmp:
+        out = Path(tmp) / "result.json"
+        cmd = [sys.executable, __file__, "--worker", str(out), "--iterations", str(iterations),
+               "--", *train_flags]
+        try:
+            proc = subprocess.run(cmd, env=env, timeout=timeout, capture_output=True, text=True)
+        except subprocess.TimeoutExpired:
+            return {"xla_flags": flags, "error": f"no result within {timeout:.0f} s"}
+        if proc.returncode != 0 or not out.is_file():
+            tail = (proc.stderr or proc.stdout).strip().splitlines()[-3:]
+            return {"xla_flags": flags, "error": f"exit {proc.returncode}: {' | '.join(tail)}"}
+        result = json.loads(out.read_text())
+        result["xla_flags"] = flags if flags != DEFAULT else result["xla_flags"]
+        result["xla_flags_set_by"] = "caller" if flags != DEFAULT else "mjx_ur5 (default)"
+        return result
+
+
+def main() -> None:
+    argv = sys.argv[1:]
+    train_flags = argv[argv.index("--") + 1:] if "--" in argv else []
+    argv = argv[:argv.index("--")] if "--" in argv else argv
+    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    p.add_argument("--json", help="where to write the results (required unless --worker)")
+    p.add_argument("--xla-flags", nargs="+", default=[DEFAULT], metavar="FLAGS",
+                   help=f"XLA flag sets to compare, each one string; {DEFAULT!r}: XLA_FLAGS "
+                        f"unset")
+    p.add_argument("--iterations", type=int, default=10)
+    p.add_argument("--timeout", type=float, default=300.0,
+                   help="seconds one flag set may take")
+    p.add_argument("--worker", type=Path, help=argparse.SUPPRESS)
+    args = p.parse_args(argv)
+    if args.worker:
+        worker(args.worker, train_flags, args.iterations)
+        return
+    if not args.json:
+        p.error("--json PATH is required")
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+    results = []
+    for flags in args.xla_flags:
+        r = run_set(flags, train_flags, args.iterations, args.timeout)
+        results.append(r)
+        if "error" in r:
+            print(f"XLA_FLAGS={flags!r}: {r['error']}", flush=True)
+        else:
+            print(f"XLA_FLAGS={flags!r}: start-up {r['startup_s']:.1f} s (init {r['init_s']:.1f}, "
+                  f"lower {r['iteration_lower_s']:.1f}, compile {r['iteration_compile_s']:.1f}, "
+                  f"eval compile {r['eval_compile_s']:.1f}) | {r['env_steps_per_s']:,.0f} env "
+                  f"steps/s, {r['updates_per_s']:,.0f} updates/s", flush=True)
+        # Written after every set: a run cut short keeps what it finished.
+        import mjx_ur5  # noqa: F401
+        from benchmarks.provenance import TRAINING_PACKAGES, device_info, versions
+        blob = {"benchmark": "compile_time", "schema_version": 1,
+                "timestamp": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+                "device": device_info(), "versions": versions(TRAINING_PACKAGES),
+                "settings": {"train_flags": train_flags, "iterations": args.iterations},
+                "results": results}
+        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.json).write_text(json.dumps(blob, indent=2))
+
+
+if __name__ == "__main__":
+    main()
