@@ -15,7 +15,7 @@ timeout 270 python3 benchmarks/compile_time.py --json "$out/compile_time_gpu.jso
 F="--algo ddpg --no-progress --compile-cache /tmp/jcache --time-limit-minutes 1.0"
 for pass in cold warm; do
   t0=$(date +%s.%N)
-  timeout 110 python3 train.py $F --run-dir /tmp/cache_$pass 2>&1 | grep -i "compiled\|done\|held-out" | tail -3
+  timeout 110 python3 train.py $F --run-dir /tmp/cache_$pass 2>&1 | grep -v -i "warp\|tensorboardx" | tail -4
   t1=$(date +%s.%N)
   echo "$pass process wall $(python3 -c "print(round($t1-$t0,1))") s" | tee -a "$out/cache_pair.txt"
 done
