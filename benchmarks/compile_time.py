@@ -90,8 +90,7 @@ def worker(out: Path, train_flags: list[str], iterations: int) -> None:
     timed("eval_s", lambda: evaluate(state.policy, state.normalizer))
     tc = cfg.train
     r.update(
-        startup_s=r["init_s"] + r["iteration_lower_s"] + r["eval_lower_s"]
-        + max(r["iteration_compile_s"], r["eval_compile_s"]),
+        startup_s=startup_seconds(r),
         iteration_ms=1e3 * seconds / iterations,
         env_steps_per_s=iterations * tc.env_steps_per_iteration / seconds,
         updates_per_s=iterations * tc.updates_per_iteration / seconds,
@@ -100,6 +99,13 @@ def worker(out: Path, train_flags: list[str], iterations: int) -> None:
         updates_per_iteration=tc.updates_per_iteration, algo=cfg.learner.algo,
         hidden=list(cfg.learner.actor_hidden), num_eval_targets=tc.num_eval_targets)
     out.write_text(json.dumps(r))
+
+
+def startup_seconds(r: dict) -> float:
+    """What train.py pays before its first iteration, from the phases measured apart: the
+    evaluator compiles in a thread beside the iteration, so only the larger compile counts."""
+    return r["init_s"] + r["iteration_lower_s"] + r["eval_lower_s"] + \
+        max(r["iteration_compile_s"], r["eval_compile_s"])
 
 
 def run_set(flags: str, train_flags: list[str], iterations: int, timeout: float) -> dict:

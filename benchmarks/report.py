@@ -404,10 +404,41 @@ def render_ompl_sweep(document: dict[str, Any]) -> str:
     ])
 
 
+def render_compile_time(document: dict[str, Any]) -> str:
+    """Table of ``benchmarks/compile_time.py``: start-up phase by phase per XLA flag set."""
+    rows = []
+    for row in document["results"]:
+        flags = f"`{row['xla_flags']}`" if row.get("xla_flags") else "(none)"
+        if "error" in row:
+            rows.append([flags, f"failed: {row['error']}", *["-"] * 8])
+            continue
+        rows.append([flags, *(f"{row[key]:.1f}" for key in (
+            "startup_s", "init_s", "iteration_lower_s", "iteration_compile_s", "eval_lower_s",
+            "eval_compile_s")), f"{row['iteration_ms']:.1f}", count(row["env_steps_per_s"]),
+            count(row["updates_per_s"])])
+    first = next((r for r in document["results"] if "error" not in r), {})
+    shape = (f"{first['algo'].upper()}, {first['num_envs']:,} envs, batch "
+             f"{first['batch_size']:,}, {first['steps_per_iteration']} env steps and "
+             f"{first['updates_per_iteration']} updates per iteration, "
+             f"{first['num_eval_targets']:,} held-out targets" if first else "")
+    return "\n".join([
+        run_line(document) + "\n",
+        f"Start-up in seconds, a fresh process per flag set ({shape}); start-up = init + both "
+        f"lowerings + the larger compile (train.py compiles the evaluator beside the "
+        f"iteration). Rates after compilation.\n",
+        markdown_table(["XLA_FLAGS", "start-up s", "init s", "iteration lower s",
+                        "iteration compile s", "eval lower s", "eval compile s",
+                        "iteration ms", "env steps/s", "updates/s"], rows,
+                       align="l" + "r" * 9),
+        *note(document),
+    ])
+
+
 RENDERERS: dict[str, Callable[[dict[str, Any]], str]] = {
     "env_sps": render_env_sps,
     "env_overhead": render_env_overhead,
     "train_sps": render_train_sps,
+    "compile_time": render_compile_time,
     "time_to_success": render_time_to_success,
     "peers": render_peers,
     "ompl_sweep": render_ompl_sweep,

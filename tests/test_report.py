@@ -261,3 +261,28 @@ def test_plots_skip_missing_inputs(tmp_path, capsys):
     assert [path.name for path in (tmp_path / "png").iterdir()] == ["env_throughput.png"]
     out = capsys.readouterr().out
     assert "train_throughput.png skipped" in out and "success_vs_wallclock.png skipped" in out
+
+
+COMPILE_TIME = {
+    "benchmark": "compile_time", "schema_version": 1, "device": GPU,
+    "versions": {"jax": "0.11.0"}, "settings": {"train_flags": [], "iterations": 10},
+    "results": [
+        {"xla_flags": None, "init_s": 4.0, "iteration_lower_s": 3.0, "iteration_compile_s": 30.0,
+         "eval_lower_s": 1.0, "eval_compile_s": 12.0, "startup_s": 38.0, "iteration_ms": 57.25,
+         "env_steps_per_s": 1144800.0, "updates_per_s": 1117.9, "algo": "ddpg",
+         "num_envs": 4096, "batch_size": 4096, "steps_per_iteration": 16,
+         "updates_per_iteration": 64, "num_eval_targets": 1000},
+        {"xla_flags": "--xla_gpu_no_such_flag", "error": "exit -6: unknown flag"},
+    ],
+}
+
+
+def test_compile_time_table():
+    text = report.render_compile_time(COMPILE_TIME)
+    header = table_rows(text)[0]
+    default = dict(zip(header, row_of(text, "(none)")))
+    assert default["start-up s"] == "38.0" and default["iteration compile s"] == "30.0"
+    assert default["env steps/s"] == "1,144,800" and default["updates/s"] == "1,118"
+    failed = row_of(text, "`--xla_gpu_no_such_flag`")
+    assert failed[1] == "failed: exit -6: unknown flag"
+    assert "DDPG, 4,096 envs, batch 4,096, 16 env steps and 64 updates" in text
