@@ -10,22 +10,24 @@ sets are compared side by side in one run:
 
   backend_s            first ``jax.devices()`` (client and device start-up)
   env_s                ``make_env`` (model load, MJX model, the DH-site check)
-  init_s               ``init_train_state`` (trace, compile and run of the reset jit)
+  init_lower_s         tracing and lowering the initial state's program (reset, learner init)
+  init_s               compiling and running it
   iteration_lower_s    tracing and lowering the training iteration
   iteration_compile_s  XLA compiling it
   eval_lower_s / eval_compile_s   the same for the held-out evaluator
   first_iteration_s    its first call (learning_starts forced to 0, so the updates run)
 then ``--iterations`` calls are timed for env steps/s and updates/s (a flag set that compiles
 faster but runs slower shows up here), and one evaluation call (``eval_s``).
-``startup_s`` is what ``train.py`` pays before its first iteration: init + lowering + the
-larger of the two compiles (train.py compiles the evaluator in a thread beside the iteration).
+``startup_s`` is what ``train.py`` pays before its first iteration: the three lowerings, then
+the largest of the three compiles (train.py compiles the evaluator and the initial state's
+program in threads beside the iteration).
 
 ``default`` means XLA_FLAGS unset, so mjx_ur5 chooses (its CPU flag on jaxlib 0.5-0.10);
 any other value is put into XLA_FLAGS as given. The settings are train.py's flags after ``--``
 (default: the backend's preset). Never uses a compilation cache.
 
 JSON (schema_version 1): {"benchmark": "compile_time", "device", "versions", "settings",
-"results": [{"xla_flags", "backend_s", "env_s", "init_s", "iteration_lower_s",
+"results": [{"xla_flags", "backend_s", "env_s", "init_lower_s", "init_s", "iteration_lower_s",
 "iteration_compile_s", "eval_lower_s", "eval_compile_s", "first_iteration_s", "startup_s",
 "iteration_ms", "env_steps_per_s", "updates_per_s", "eval_s"} | {"xla_flags", "error"}]}
 """
@@ -54,7 +56,7 @@ def worker(out: Path, train_flags: list[str], iterations: int) -> None:
     from mjx_ur5.checkpoints import abstract
     from mjx_ur5.cli import build_parser, config_from_args
     from mjx_ur5.env.reach import make_env
-    from mjx_ur5.training.loop import init_train_state, make_iteration
+    from mjx_ur5.training.loop import make_iteration, plan_train_state
     from mjx_ur5.training.run import make_evaluator
 
     os.environ.pop("JAX_COMPILATION_CACHE_DIR", None)
@@ -74,7 +76,8 @@ def worker(out: Path, train_flags: list[str], iterations: int) -> None:
     cfg = config_from_args(args, backend)
     cfg = dataclasses.replace(cfg, train=dataclasses.replace(cfg.train, learning_starts=0))
     env = timed("env_s", lambda: make_env(cfg.env))
-    state = timed("init_s", lambda: init_train_state(env, cfg))
+    state_shape, build = timed("init_lower_s", lambda: plan_train_state(env, cfg))
+    state = timed("init_s", build)
     lowered = timed("iteration_lower_s", lambda: make_iteration(env, cfg).lower(state))
     iteration = timed("iteration_compile_s", lowered.compile)
     evaluate = make_evaluator(env, cfg)
@@ -103,9 +106,10 @@ def worker(out: Path, train_flags: list[str], iterations: int) -> None:
 
 def startup_seconds(r: dict) -> float:
     """What train.py pays before its first iteration, from the phases measured apart: the
-    evaluator compiles in a thread beside the iteration, so only the larger compile counts."""
-    return r["init_s"] + r["iteration_lower_s"] + r["eval_lower_s"] + \
-        max(r["iteration_compile_s"], r["eval_compile_s"])
+    evaluator and the initial state compile in threads beside the iteration, so only the
+    largest of the three compiles counts."""
+    return r["init_lower_s"] + r["iteration_lower_s"] + r["eval_lower_s"] + \
+        max(r["iteration_compile_s"], r["eval_compile_s"], r["init_s"])
 
 
 def run_set(flags: str, train_flags: list[str], iterations: int, timeout: float) -> dict:

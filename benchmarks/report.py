@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import re
 from collections.abc import Callable, Sequence
 from pathlib import Path
@@ -410,10 +411,10 @@ def render_compile_time(document: dict[str, Any]) -> str:
     for row in document["results"]:
         flags = f"`{row['xla_flags']}`" if row.get("xla_flags") else "(none)"
         if "error" in row:
-            rows.append([flags, f"failed: {row['error']}", *["-"] * 8])
+            rows.append([flags, f"failed: {row['error']}", *["-"] * 9])
             continue
-        rows.append([flags, *(f"{row[key]:.1f}" for key in (
-            "startup_s", "init_s", "iteration_lower_s", "iteration_compile_s", "eval_lower_s",
+        rows.append([flags, *(f"{row.get(key, math.nan):.1f}" for key in (
+            "startup_s", "init_lower_s", "init_s", "iteration_lower_s", "iteration_compile_s", "eval_lower_s",
             "eval_compile_s")), f"{row['iteration_ms']:.1f}", count(row["env_steps_per_s"]),
             count(row["updates_per_s"])])
     first = next((r for r in document["results"] if "error" not in r), {})
@@ -423,13 +424,14 @@ def render_compile_time(document: dict[str, Any]) -> str:
              f"{first['num_eval_targets']:,} held-out targets" if first else "")
     return "\n".join([
         run_line(document) + "\n",
-        f"Start-up in seconds, a fresh process per flag set ({shape}); start-up = init + both "
-        f"lowerings + the larger compile (train.py compiles the evaluator beside the "
-        f"iteration). Rates after compilation.\n",
-        markdown_table(["XLA_FLAGS", "start-up s", "init s", "iteration lower s",
-                        "iteration compile s", "eval lower s", "eval compile s",
-                        "iteration ms", "env steps/s", "updates/s"], rows,
-                       align="l" + "r" * 9),
+        f"Start-up in seconds, a fresh process per flag set ({shape}), each phase timed apart; "
+        f"start-up = the three lowerings + the largest of the three compiles (train.py "
+        f"compiles the evaluator and the initial state beside the iteration). Rates after "
+        f"compilation.\n",
+        markdown_table(["XLA_FLAGS", "start-up s", "init lower s", "init compile + run s",
+                        "iteration lower s", "iteration compile s", "eval lower s",
+                        "eval compile s", "iteration ms", "env steps/s", "updates/s"], rows,
+                       align="l" + "r" * 10),
         *note(document),
     ])
 

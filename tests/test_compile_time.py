@@ -1,4 +1,4 @@
-"""benchmarks/compile_time.py: the start-up sum and a flag set that XLA refuses."""
+"""benchmarks/compile_time.py: the start-up sum (the largest of three parallel compiles) and a flag set that XLA refuses."""
 
 from __future__ import annotations
 
@@ -6,11 +6,13 @@ from benchmarks import compile_time
 
 
 def test_startup_counts_the_larger_of_the_two_parallel_compiles():
-    phases = {"init_s": 2.0, "iteration_lower_s": 3.0, "eval_lower_s": 1.0,
-              "iteration_compile_s": 20.0, "eval_compile_s": 8.0}
+    phases = {"init_lower_s": 2.0, "iteration_lower_s": 3.0, "eval_lower_s": 1.0,
+              "iteration_compile_s": 20.0, "eval_compile_s": 8.0, "init_s": 4.0}
     assert compile_time.startup_seconds(phases) == 26.0
     phases["eval_compile_s"] = 25.0
     assert compile_time.startup_seconds(phases) == 31.0
+    phases["init_s"] = 27.0
+    assert compile_time.startup_seconds(phases) == 33.0
 
 
 def test_a_flag_set_xla_refuses_is_recorded_not_raised():

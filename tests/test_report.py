@@ -267,7 +267,7 @@ COMPILE_TIME = {
     "benchmark": "compile_time", "schema_version": 1, "device": GPU,
     "versions": {"jax": "0.11.0"}, "settings": {"train_flags": [], "iterations": 10},
     "results": [
-        {"xla_flags": None, "init_s": 4.0, "iteration_lower_s": 3.0, "iteration_compile_s": 30.0,
+        {"xla_flags": None, "init_lower_s": 1.5, "init_s": 4.0, "iteration_lower_s": 3.0, "iteration_compile_s": 30.0,
          "eval_lower_s": 1.0, "eval_compile_s": 12.0, "startup_s": 38.0, "iteration_ms": 57.25,
          "env_steps_per_s": 1144800.0, "updates_per_s": 1117.9, "algo": "ddpg",
          "num_envs": 4096, "batch_size": 4096, "steps_per_iteration": 16,
@@ -282,6 +282,7 @@ def test_compile_time_table():
     header = table_rows(text)[0]
     default = dict(zip(header, row_of(text, "(none)")))
     assert default["start-up s"] == "38.0" and default["iteration compile s"] == "30.0"
+    assert default["init lower s"] == "1.5" and default["init compile + run s"] == "4.0"
     assert default["env steps/s"] == "1,144,800" and default["updates/s"] == "1,118"
     failed = row_of(text, "`--xla_gpu_no_such_flag`")
     assert failed[1] == "failed: exit -6: unknown flag"

@@ -55,8 +55,24 @@ def init_train_state(env: UR5Reach, cfg: RunConfig) -> TrainState:
     Built under jit so that its arrays carry the same placement as the iteration's outputs
     (an eagerly built state compiled the iteration a second time).
     """
-    return jax.jit(lambda key: _init_train_state(env, cfg, key))(
-        jax.random.PRNGKey(cfg.train.seed))
+    _, build = plan_train_state(env, cfg)
+    return build()
+
+
+def plan_train_state(env: UR5Reach, cfg: RunConfig) -> tuple[TrainState, Callable[[], TrainState]]:
+    """The fresh training state's shapes and placement, and a function that builds it.
+
+    The shapes come from tracing the init program, without compiling it, so that a run can
+    lower and compile its training iteration and evaluator from them while the init program
+    compiles beside them (``run.train``); ``build()`` compiles and runs it.
+    """
+    key = jax.random.PRNGKey(cfg.train.seed)
+    traced = jax.jit(lambda k: _init_train_state(env, cfg, k)).trace(key)
+    placement = jax.sharding.SingleDeviceSharding(jax.devices()[0])
+    shapes = jax.tree.map(lambda s: jax.ShapeDtypeStruct(s.shape, s.dtype, sharding=placement),
+                          traced.out_info)
+    lowered = traced.lower()
+    return shapes, lambda: lowered.compile()(key)
 
 
 def _init_train_state(env: UR5Reach, cfg: RunConfig, key: jax.Array) -> TrainState:

@@ -15,12 +15,12 @@ from pathlib import Path
 import jax
 import numpy as np
 
-from mjx_ur5.checkpoints import Checkpointer, CheckpointError, abstract, locate, read_config
+from mjx_ur5.checkpoints import Checkpointer, CheckpointError, locate, read_config
 from mjx_ur5.env.reach import make_env
 from mjx_ur5.env.targets import target_set_keys
 from mjx_ur5.evaluation.rollout import rollout, summarize
 from mjx_ur5.training.config import RunConfig
-from mjx_ur5.training.loop import TrainState, init_train_state, make_iteration, policy_fn
+from mjx_ur5.training.loop import TrainState, make_iteration, plan_train_state, policy_fn
 from mjx_ur5.training.records import MetricsLog, plot_curves
 
 # Fields that may differ between a run and its resumption; all others must match.
@@ -93,23 +93,27 @@ def train(cfg: RunConfig, log=print) -> TrainResult:
 
     env = make_env(cfg.env)
     t_start = time.time()
-    state = init_train_state(env, cfg)
+    state_shape, build_state = plan_train_state(env, cfg)
     checkpointer = Checkpointer(run_dir, tc.keep_checkpoints)
-    resume_step = None
+    resume_step = state = None
     if tc.resume:
-        state, resume_step = checkpointer.restore_state(abstract(state))
+        state, resume_step = checkpointer.restore_state(state_shape)
         log(f"resumed {run_dir} at {resume_step:,} env steps")
     metrics_log = MetricsLog(run_dir, resume_step)
     iteration = make_iteration(env, cfg)
     evaluate = make_evaluator(env, cfg)
 
     t0 = time.time()
-    # The evaluator compiles in a worker thread while training starts (XLA compiles outside
-    # the GIL); the first evaluation waits for it.
-    with concurrent.futures.ThreadPoolExecutor(max_workers=1) as pool:
-        eval_args = abstract((state.policy, state.normalizer))
-        evaluator_future = pool.submit(lambda: evaluate.lower(*eval_args).compile())
-        iteration = iteration.lower(state).compile()
+    # The evaluator and the initial state's program compile in worker threads while the
+    # iteration compiles (XLA compiles outside the GIL); the first evaluation waits for its
+    # program, the first iteration for the state.
+    with concurrent.futures.ThreadPoolExecutor(max_workers=2) as pool:
+        evaluator_future = pool.submit(
+            lambda: evaluate.lower(state_shape.policy, state_shape.normalizer).compile())
+        state_future = pool.submit(build_state) if state is None else None
+        iteration = iteration.lower(state_shape).compile()
+        if state_future is not None:
+            state = state_future.result()
         compile_seconds = time.time() - t0
         log(f"compiled the training iteration in {compile_seconds:.1f} s "
             f"({jax.default_backend()}, {tc.num_envs} envs, {tc.steps_per_iteration} steps and "
