@@ -413,10 +413,11 @@ def render_compile_time(document: dict[str, Any]) -> str:
         if "error" in row:
             rows.append([flags, f"failed: {row['error']}", *["-"] * 9])
             continue
-        rows.append([flags, *(f"{row.get(key, math.nan):.1f}" for key in (
-            "startup_s", "init_lower_s", "init_s", "iteration_lower_s", "iteration_compile_s", "eval_lower_s",
-            "eval_compile_s")), f"{row['iteration_ms']:.1f}", count(row["env_steps_per_s"]),
-            count(row["updates_per_s"])])
+        phases = ("startup_s", "init_lower_s", "init_s", "iteration_lower_s",
+                  "iteration_compile_s", "eval_lower_s", "eval_compile_s")
+        rows.append([flags, *(f"{row.get(key, math.nan):.1f}" for key in phases),
+                     f"{row['iteration_ms']:.1f}", count(row["env_steps_per_s"]),
+                     count(row["updates_per_s"])])
     first = next((r for r in document["results"] if "error" not in r), {})
     shape = (f"{first['algo'].upper()}, {first['num_envs']:,} envs, batch "
              f"{first['batch_size']:,}, {first['steps_per_iteration']} env steps and "

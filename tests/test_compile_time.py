@@ -1,4 +1,5 @@
-"""benchmarks/compile_time.py: the start-up sum (the largest of three parallel compiles) and a flag set that XLA refuses."""
+"""benchmarks/compile_time.py: the start-up sum (the largest of three parallel compiles), and
+a flag set that XLA refuses."""
 
 from __future__ import annotations
 

@@ -267,7 +267,8 @@ COMPILE_TIME = {
     "benchmark": "compile_time", "schema_version": 1, "device": GPU,
     "versions": {"jax": "0.11.0"}, "settings": {"train_flags": [], "iterations": 10},
     "results": [
-        {"xla_flags": None, "init_lower_s": 1.5, "init_s": 4.0, "iteration_lower_s": 3.0, "iteration_compile_s": 30.0,
+        {"xla_flags": None, "init_lower_s": 1.5, "init_s": 4.0, "iteration_lower_s": 3.0,
+         "iteration_compile_s": 30.0,
          "eval_lower_s": 1.0, "eval_compile_s": 12.0, "startup_s": 38.0, "iteration_ms": 57.25,
          "env_steps_per_s": 1144800.0, "updates_per_s": 1117.9, "algo": "ddpg",
          "num_envs": 4096, "batch_size": 4096, "steps_per_iteration": 16,
