@@ -1,7 +1,7 @@
 """Where a training run's start-up goes, phase by phase, under several XLA flag sets.
 
-    python benchmarks/compile_time.py --json PATH [--xla-flags default "--xla_gpu_autotune_level=0"]
-        [--iterations 10] [-- train.py flags]
+    python benchmarks/compile_time.py --json PATH [--xla-flags=default \
+        --xla-flags=--xla_gpu_autotune_level=0 ...] [--iterations 10] [-- train.py flags]
 
 On a GPU most of a one-minute training run can be start-up: session 3's H100 host compiled the
 iteration in 42-58 s. This script splits start-up into its phases and measures each apart, in
@@ -22,8 +22,9 @@ faster but runs slower shows up here), and one evaluation call (``eval_s``).
 the largest of the three compiles (train.py compiles the evaluator and the initial state's
 program in threads beside the iteration).
 
-``default`` means XLA_FLAGS unset, so mjx_ur5 chooses (its CPU flag on jaxlib 0.5-0.10);
-any other value is put into XLA_FLAGS as given. The settings are train.py's flags after ``--``
+Each ``--xla-flags=SET`` (the ``=`` form, as the value itself starts with ``--``) adds one set;
+``default`` (the only set if none is given) means XLA_FLAGS unset, so mjx_ur5 chooses (its CPU
+flag on jaxlib 0.5-0.10); any other value is put into XLA_FLAGS as given. The settings are train.py's flags after ``--``
 (default: the backend's preset). Never uses a compilation cache.
 
 JSON (schema_version 1): {"benchmark": "compile_time", "device", "versions", "settings",
@@ -135,19 +136,24 @@ def run_set(flags: str, train_flags: list[str], iterations: int, timeout: float)
         return result
 
 
-def main() -> None:
-    argv = sys.argv[1:]
-    train_flags = argv[argv.index("--") + 1:] if "--" in argv else []
-    argv = argv[:argv.index("--")] if "--" in argv else argv
+def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--json", help="where to write the results (required unless --worker)")
-    p.add_argument("--xla-flags", nargs="+", default=[DEFAULT], metavar="FLAGS",
-                   help=f"XLA flag sets to compare, each one string; {DEFAULT!r}: XLA_FLAGS "
-                        f"unset")
+    p.add_argument("--xla-flags", action="append", metavar="SET",
+                   help=f"an XLA flag set to compare, one string, given as --xla-flags=SET; "
+                        f"repeat for more sets; {DEFAULT!r} (the default): XLA_FLAGS unset")
     p.add_argument("--iterations", type=int, default=10)
     p.add_argument("--timeout", type=float, default=300.0,
                    help="seconds one flag set may take")
     p.add_argument("--worker", type=Path, help=argparse.SUPPRESS)
+    return p
+
+
+def main() -> None:
+    argv = sys.argv[1:]
+    train_flags = argv[argv.index("--") + 1:] if "--" in argv else []
+    argv = argv[:argv.index("--")] if "--" in argv else argv
+    p = build_parser()
     args = p.parse_args(argv)
     if args.worker:
         worker(args.worker, train_flags, args.iterations)
@@ -157,7 +163,7 @@ def main() -> None:
 
     sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
     results = []
-    for flags in args.xla_flags:
+    for flags in args.xla_flags or [DEFAULT]:
         r = run_set(flags, train_flags, args.iterations, args.timeout)
         results.append(r)
         if "error" in r:

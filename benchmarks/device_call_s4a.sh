@@ -12,7 +12,7 @@ export PYTHONPATH=/tmp/site:$PWD XLA_PYTHON_CLIENT_PREALLOCATE=false PYTHONUNBUF
 nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv,noheader | tee "$out/gpu.txt"
 nproc | tee -a "$out/gpu.txt"
 timeout 230 python3 benchmarks/compile_time.py --json "$out/compile_time_gpu.json" --timeout 110 \
-  --xla-flags default "--xla_gpu_autotune_level=0" 2>&1 | grep -v -i "warp"
+  --xla-flags default "--xla_gpu_autotune_level=0" 2>&1  # (this call: the flag set was read as an option, fixed after) | grep -v -i "warp"
 best=$(python3 - "$out/compile_time_gpu.json" <<'PY'
 import json, sys
 try:

@@ -21,3 +21,12 @@ def test_a_flag_set_xla_refuses_is_recorded_not_raised():
                                   timeout=120)
     assert result["xla_flags"] == "--xla_mjx_ur5_no_such_flag=1"
     assert result["error"].startswith("exit ")
+
+
+def test_flag_sets_that_start_with_dashes_are_parsed_as_values():
+    args = compile_time.build_parser().parse_args(
+        ["--json", "out.json", "--xla-flags=default",
+         "--xla-flags=--xla_gpu_autotune_level=0 --xla_gpu_enable_command_buffer="])
+    assert args.xla_flags == ["default",
+                              "--xla_gpu_autotune_level=0 --xla_gpu_enable_command_buffer="]
+    assert compile_time.build_parser().parse_args(["--json", "x"]).xla_flags is None

@@ -167,7 +167,13 @@ def _build(cls, values: dict[str, Any]):
 # gradient updates (the CPU's bottleneck) with narrower networks, learns at 1e-3 (59% held-out
 # success after 1M env steps against 18% at 3e-4, same seed) and saves a moving average of the
 # actor (at or above the online actor at 8 of 9 evaluations of one run); the GPU preset fills
-# an H100 with 4,096 envs and batch 4,096 at 4 updates per batched env step.
+# a GPU with 4,096 envs and batch 4,096 at 4 updates per batched env step, spreads the
+# exploration noise over the envs (0.02 on env 0 to 0.4 on the last) and saves an average of
+# the actor over ~330k env steps (0.2 per 65k-step iteration). On one H200 (session 4,
+# benchmarks/results/time_to_success_h200_s4.json) the spread noise reached 90% held-out
+# success after 13-15M env steps against 15-19M with a single 0.1, and with the average 99%
+# after 47M, which neither the single noise (97.5-98.9% at 37M) nor the spread without the
+# average held.
 CPU_DEFAULTS: dict[str, dict[str, Any]] = {
     "train": {"num_envs": 64, "batch_size": 256, "updates_per_step": 1.0,
               "total_env_steps": 8_000_000, "time_limit_minutes": 13.5,
@@ -179,7 +185,8 @@ CPU_DEFAULTS: dict[str, dict[str, Any]] = {
 GPU_DEFAULTS: dict[str, dict[str, Any]] = {
     "train": {"num_envs": 4096, "batch_size": 4096, "updates_per_step": 4.0,
               "total_env_steps": 100_000_000, "num_eval_targets": 1000,
-              "eval_every": 2_000_000, "checkpoint_every": 20_000_000},
+              "eval_every": 2_000_000, "checkpoint_every": 20_000_000,
+              "exploration_noise": 0.02, "exploration_noise_max": 0.4, "policy_average": 0.2},
     "learner": {},
 }
 
