@@ -24,8 +24,8 @@ program in threads beside the iteration).
 
 Each ``--xla-flags=SET`` (the ``=`` form, as the value itself starts with ``--``) adds one set;
 ``default`` (the only set if none is given) means XLA_FLAGS unset, so mjx_ur5 chooses (its CPU
-flag on jaxlib 0.5-0.10); any other value is put into XLA_FLAGS as given. The settings are train.py's flags after ``--``
-(default: the backend's preset). Never uses a compilation cache.
+flag on jaxlib 0.5-0.10); any other value is put into XLA_FLAGS as given. The settings are
+train.py's flags after ``--`` (default: the backend's preset). Never uses a compilation cache.
 
 JSON (schema_version 1): {"benchmark": "compile_time", "device", "versions", "settings",
 "results": [{"xla_flags", "backend_s", "env_s", "init_lower_s", "init_s", "iteration_lower_s",
