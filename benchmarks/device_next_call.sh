@@ -3,7 +3,8 @@
 # H200 calls; benchmarks/device_call_s4a.sh and _s4b.sh are what ran). Run from the repo root
 # with carry [".whl"] (../shared/tools/device-wheels.sh); about 8 minutes on one GPU.
 # 1. Where the GPU's start-up goes, phase by phase, with and without CUDA-graph command
-#    buffers (session 4's sweep was lost to a flag-parsing bug, fixed since).
+#    buffers, and with 16 threads for XLA's LLVM compilation (session 4's sweep was lost to a
+#    flag-parsing bug, fixed since; a flag this jaxlib lacks is recorded as an error).
 # 2. Today's GPU preset, DDPG and TD3, 1.25 minutes each: read the 60-s mark off the curves,
 #    on an H100 if one is lent (session 4 had only an H200).
 set -u
@@ -12,8 +13,9 @@ python3 -m pip install -q --no-index --no-deps --no-compile --no-cache-dir --upg
 export PYTHONPATH=/tmp/site:$PWD XLA_PYTHON_CLIENT_PREALLOCATE=false PYTHONUNBUFFERED=1
 rm -rf /tmp/runs
 nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv,noheader | tee "$out/gpu.txt"
-timeout 230 python3 benchmarks/compile_time.py --json "$out/compile_time_gpu.json" --timeout 110 \
-  --xla-flags=default --xla-flags=--xla_gpu_enable_command_buffer= 2>&1 | grep -v -i "warp"
+timeout 270 python3 benchmarks/compile_time.py --json "$out/compile_time_gpu.json" --timeout 110 \
+  --xla-flags=default --xla-flags=--xla_gpu_enable_command_buffer= \
+  --xla-flags=--xla_gpu_force_compilation_parallelism=16 2>&1 | grep -v -i "warp"
 timeout 300 python3 benchmarks/time_to_success.py --json "$out/tts.json" --minutes 1.25 --keep-runs /tmp/runs \
   --note "device_next_call.sh: today's GPU preset" \
   --trainer ddpg -- --algo ddpg --trainer td3 -- --algo td3 \
