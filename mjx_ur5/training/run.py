@@ -40,8 +40,8 @@ class TrainResult:
     env_steps: int
     eval_success_rate: float
     num_eval_targets: int
-    wall_seconds: float
-    compile_seconds: float
+    wall_seconds: float     # from before compilation to the end
+    compile_seconds: float  # until the iteration is compiled and the initial state built
     limit_violations: int
     limit_stops: int
 
@@ -115,9 +115,9 @@ def train(cfg: RunConfig, log=print) -> TrainResult:
         if state_future is not None:
             state = state_future.result()
         compile_seconds = time.time() - t0
-        log(f"compiled the training iteration in {compile_seconds:.1f} s "
-            f"({jax.default_backend()}, {tc.num_envs} envs, {tc.steps_per_iteration} steps and "
-            f"{tc.updates_per_iteration} updates per iteration)")
+        log(f"compiled the training iteration in {compile_seconds:.1f} s, the initial state "
+            f"beside it ({jax.default_backend()}, {tc.num_envs} envs, {tc.steps_per_iteration} "
+            f"steps and {tc.updates_per_iteration} updates per iteration)")
         if tc.policy_average > 0:
             log(f"saving a moving average of the actor ({tc.policy_average:g} per iteration: "
                 f"about the last {tc.policy_average_horizon:,.0f} env steps)")
