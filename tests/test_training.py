@@ -35,7 +35,7 @@ from mjx_ur5.cli import SECTIONS, build_parser, config_from_args, field_docs
 from mjx_ur5.env import OBS_SLICES, make_env
 from mjx_ur5.training import run as run_module
 from mjx_ur5.training.config import RunConfig
-from mjx_ur5.training.loop import init_train_state, make_iteration
+from mjx_ur5.training.loop import init_train_state, make_iteration, plan_train_state
 from mjx_ur5.training.main import main
 from mjx_ur5.training.run import TrainingDiverged, train
 
@@ -468,3 +468,25 @@ def test_without_averaging_the_state_keeps_no_policy_copy(tiny_env):
     assert state.policy_params is None
     assert state.policy is state.learner.actor_params
     assert run_module.policy_tree(state)["actor_params"] is state.learner.actor_params
+
+
+def test_programs_do_not_depend_on_the_seed(tiny_env):
+    """The seed enters the initial state's program as an argument, so a run with another seed
+    lowers the same iteration, evaluator and init programs and reuses their compiled forms
+    from the persistent cache (a seed sweep compiles once); the held-out set is part of the
+    evaluator, so another eval seed is another program."""
+    from mjx_ur5.training.loop import _init_train_state
+    from mjx_ur5.training.run import make_evaluator
+
+    def programs(cfg):
+        shapes, _ = plan_train_state(tiny_env, cfg)
+        key = jax.random.PRNGKey(cfg.train.seed)
+        return {"iteration": make_iteration(tiny_env, cfg).lower(shapes).as_text(),
+                "evaluator": make_evaluator(tiny_env, cfg).lower(
+                    shapes.policy, shapes.normalizer).as_text(),
+                "init": jax.jit(lambda k: _init_train_state(tiny_env, cfg, k)).lower(
+                    key).as_text()}
+
+    base = programs(CFG)
+    assert programs(_with_train(CFG, seed=7)) == base
+    assert programs(_with_train(CFG, eval_seed=7))["evaluator"] != base["evaluator"]
