@@ -93,7 +93,10 @@ def worker(out: Path, train_flags: list[str], iterations: int) -> None:
     seconds = time.perf_counter() - t
     timed("eval_s", lambda: evaluate(state.policy, state.normalizer))
     tc = cfg.train
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+    from benchmarks.provenance import device_info
     r.update(
+        device=device_info(),
         startup_s=startup_seconds(r),
         iteration_ms=1e3 * seconds / iterations,
         env_steps_per_s=iterations * tc.env_steps_per_iteration / seconds,
@@ -173,12 +176,13 @@ def main() -> None:
                   f"lower {r['iteration_lower_s']:.1f}, compile {r['iteration_compile_s']:.1f}, "
                   f"eval compile {r['eval_compile_s']:.1f}) | {r['env_steps_per_s']:,.0f} env "
                   f"steps/s, {r['updates_per_s']:,.0f} updates/s", flush=True)
-        # Written after every set: a run cut short keeps what it finished.
-        import mjx_ur5  # noqa: F401
-        from benchmarks.provenance import TRAINING_PACKAGES, device_info, versions
+        # Written after every set: a run cut short keeps what it finished. The device is the
+        # workers' (this process never starts a backend, so it holds no GPU memory).
+        from benchmarks.provenance import TRAINING_PACKAGES, versions
+        device = next((r["device"] for r in results if "device" in r), None)
         blob = {"benchmark": "compile_time", "schema_version": 1,
                 "timestamp": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
-                "device": device_info(), "versions": versions(TRAINING_PACKAGES),
+                "device": device, "versions": versions(TRAINING_PACKAGES),
                 "settings": {"train_flags": train_flags, "iterations": args.iterations},
                 "results": results}
         Path(args.json).parent.mkdir(parents=True, exist_ok=True)
