@@ -475,7 +475,7 @@ def test_programs_do_not_depend_on_the_seed(tiny_env):
     lowers the same iteration, evaluator and init programs and reuses their compiled forms
     from the persistent cache (a seed sweep compiles once); the held-out set is part of the
     evaluator, so another eval seed is another program."""
-    from mjx_ur5.training.loop import _init_train_state
+    from mjx_ur5.training.loop import init_program
     from mjx_ur5.training.run import make_evaluator
 
     def programs(cfg):
@@ -484,8 +484,7 @@ def test_programs_do_not_depend_on_the_seed(tiny_env):
         return {"iteration": make_iteration(tiny_env, cfg).lower(shapes).as_text(),
                 "evaluator": make_evaluator(tiny_env, cfg).lower(
                     shapes.policy, shapes.normalizer).as_text(),
-                "init": jax.jit(lambda k: _init_train_state(tiny_env, cfg, k)).lower(
-                    key).as_text()}
+                "init": init_program(tiny_env, cfg).lower(key).as_text()}
 
     base = programs(CFG)
     assert programs(_with_train(CFG, seed=7)) == base

@@ -62,17 +62,23 @@ def init_train_state(env: UR5Reach, cfg: RunConfig) -> TrainState:
 def plan_train_state(env: UR5Reach, cfg: RunConfig) -> tuple[TrainState, Callable[[], TrainState]]:
     """The fresh training state's shapes and placement, and a function that builds it.
 
-    The shapes come from tracing the init program, without compiling it, so that a run can
-    lower and compile its training iteration and evaluator from them while the init program
-    compiles beside them (``run.train``); ``build()`` compiles and runs it.
+    The shapes come from tracing the init program, without lowering or compiling it, so that
+    a run can lower and compile its training iteration and evaluator from them while
+    ``build()`` lowers, compiles and runs the init program beside them (``run.train``); a
+    resumed run, which restores into the shapes, never builds.
     """
     key = jax.random.PRNGKey(cfg.train.seed)
-    traced = jax.jit(lambda k: _init_train_state(env, cfg, k)).trace(key)
+    traced = init_program(env, cfg).trace(key)
     placement = jax.sharding.SingleDeviceSharding(jax.devices()[0])
     shapes = jax.tree.map(lambda s: jax.ShapeDtypeStruct(s.shape, s.dtype, sharding=placement),
                           traced.out_info)
-    lowered = traced.lower()
-    return shapes, lambda: lowered.compile()(key)
+    return shapes, lambda: traced.lower().compile()(key)
+
+
+def init_program(env: UR5Reach, cfg: RunConfig) -> Callable[[jax.Array], TrainState]:
+    """The jit'd program ``PRNGKey -> TrainState`` of a fresh run (the seed is its argument,
+    so runs that differ only in seed share its compiled form)."""
+    return jax.jit(lambda key: _init_train_state(env, cfg, key))
 
 
 def _init_train_state(env: UR5Reach, cfg: RunConfig, key: jax.Array) -> TrainState:
