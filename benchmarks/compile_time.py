@@ -10,17 +10,18 @@ sets are compared side by side in one run:
 
   backend_s            first ``jax.devices()`` (client and device start-up)
   env_s                ``make_env`` (model load, MJX model, the DH-site check)
-  init_lower_s         tracing and lowering the initial state's program (reset, learner init)
-  init_s               compiling and running it
+  init_lower_s         tracing the initial state's program (reset, learner init) for its shapes
+  init_s               lowering, compiling and running it
   iteration_lower_s    tracing and lowering the training iteration
   iteration_compile_s  XLA compiling it
   eval_lower_s / eval_compile_s   the same for the held-out evaluator
   first_iteration_s    its first call (learning_starts forced to 0, so the updates run)
 then ``--iterations`` calls are timed for env steps/s and updates/s (a flag set that compiles
 faster but runs slower shows up here), and one evaluation call (``eval_s``).
-``startup_s`` is what ``train.py`` pays before its first iteration: the three lowerings, then
-the largest of the three compiles (train.py compiles the evaluator and the initial state's
-program in threads beside the iteration).
+Each phase is ``train.py``'s own (``loop.plan_train_state``, then the iteration and the
+evaluator lowered from the state's shapes). ``startup_s`` is what ``train.py`` pays before its
+first iteration: the trace and the two lowerings, then the largest of the three compiles
+(train.py builds the initial state and compiles the evaluator in threads beside the iteration).
 
 Each ``--xla-flags=SET`` (the ``=`` form, as the value itself starts with ``--``) adds one set;
 ``default`` (the only set if none is given) means XLA_FLAGS unset, so mjx_ur5 chooses (its CPU
@@ -45,6 +46,10 @@ import tempfile
 import time
 from pathlib import Path
 
+if __package__ in (None, ""):   # run as a script (and as its workers): the repo root on the path
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+from benchmarks.provenance import TRAINING_PACKAGES, device_info, versions  # noqa: E402
+
 DEFAULT = "default"
 
 
@@ -54,7 +59,6 @@ def worker(out: Path, train_flags: list[str], iterations: int) -> None:
     import jax
 
     import mjx_ur5  # noqa: F401  (XLA flag before JAX starts)
-    from mjx_ur5.checkpoints import abstract
     from mjx_ur5.cli import build_parser, config_from_args
     from mjx_ur5.env.reach import make_env
     from mjx_ur5.training.loop import make_iteration, plan_train_state
@@ -79,11 +83,11 @@ def worker(out: Path, train_flags: list[str], iterations: int) -> None:
     env = timed("env_s", lambda: make_env(cfg.env))
     state_shape, build = timed("init_lower_s", lambda: plan_train_state(env, cfg))
     state = timed("init_s", build)
-    lowered = timed("iteration_lower_s", lambda: make_iteration(env, cfg).lower(state))
+    lowered = timed("iteration_lower_s", lambda: make_iteration(env, cfg).lower(state_shape))
     iteration = timed("iteration_compile_s", lowered.compile)
     evaluate = make_evaluator(env, cfg)
-    eval_args = abstract((state.policy, state.normalizer))
-    eval_lowered = timed("eval_lower_s", lambda: evaluate.lower(*eval_args))
+    eval_lowered = timed("eval_lower_s", lambda: evaluate.lower(state_shape.policy,
+                                                                state_shape.normalizer))
     evaluate = timed("eval_compile_s", eval_lowered.compile)
     state, _ = timed("first_iteration_s", lambda: iteration(state))
     t = time.perf_counter()
@@ -93,8 +97,6 @@ def worker(out: Path, train_flags: list[str], iterations: int) -> None:
     seconds = time.perf_counter() - t
     timed("eval_s", lambda: evaluate(state.policy, state.normalizer))
     tc = cfg.train
-    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-    from benchmarks.provenance import device_info
     r.update(
         device=device_info(),
         startup_s=startup_seconds(r),
@@ -164,7 +166,6 @@ def main() -> None:
     if not args.json:
         p.error("--json PATH is required")
 
-    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
     results = []
     for flags in args.xla_flags or [DEFAULT]:
         r = run_set(flags, train_flags, args.iterations, args.timeout)
@@ -178,7 +179,6 @@ def main() -> None:
                   f"steps/s, {r['updates_per_s']:,.0f} updates/s", flush=True)
         # Written after every set: a run cut short keeps what it finished. The device is the
         # workers' (this process never starts a backend, so it holds no GPU memory).
-        from benchmarks.provenance import TRAINING_PACKAGES, versions
         device = next((r["device"] for r in results if "device" in r), None)
         blob = {"benchmark": "compile_time", "schema_version": 1,
                 "timestamp": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),

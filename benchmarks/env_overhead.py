@@ -40,6 +40,10 @@ from mujoco import mjx
 
 from mjx_ur5.env import AutoResetVmap, UR5Reach, make_env
 
+if __package__ in (None, ""):   # run as `python benchmarks/env_overhead.py`: repo root on the path
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+from benchmarks.provenance import ENV_PACKAGES, device_info, versions  # noqa: E402
+
 
 class ResetWhenDone(AutoResetVmap):
     """PROTOTYPE of a cheaper AutoResetVmap with the same results, for measurement only.
@@ -198,8 +202,8 @@ def main() -> None:
         "benchmark": "env_overhead",
         "schema_version": 1,
         "timestamp": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
-        "device": env_sps.device_info(),
-        "versions": env_sps.versions(env_sps.ENV_PACKAGES),
+        "device": device_info(),
+        "versions": versions(ENV_PACKAGES),
         "xla_flags": os.environ.get("XLA_FLAGS"),
         "settings": {key: value for key, value in vars(args).items() if key != "json"},
         "results": [measure(n, args) for n in args.num_envs],
