@@ -6,7 +6,7 @@ from __future__ import annotations
 from benchmarks import compile_time
 
 
-def test_startup_counts_the_larger_of_the_two_parallel_compiles():
+def test_startup_counts_the_largest_of_the_parallel_compiles():
     phases = {"init_lower_s": 2.0, "iteration_lower_s": 3.0, "eval_lower_s": 1.0,
               "iteration_compile_s": 20.0, "eval_compile_s": 8.0, "init_s": 4.0}
     assert compile_time.startup_seconds(phases) == 26.0
