@@ -223,6 +223,11 @@ def test_train_then_eval_end_to_end(trained_run, env, episodes, ik_eval, tmp_pat
                 "jerk_max", "limit_excess_max", "episodes_outside_allowable", "limit_stops",
                 "ee_path_length"):
         assert key in blob["metrics"]
+    bins = blob["failures"]["by_start_distance"]
+    assert sum(b["episodes"] for b in bins) == NUM_TARGETS
+    assert sum(b["successes"] for b in bins) == blob["successes"]
+    assert blob["failures"]["failures"] == NUM_TARGETS - blob["successes"]
+    assert "success by start distance: " in stdout
     assert len(blob["rows"]) == NUM_TARGETS
     assert np.allclose([r["target"] for r in blob["rows"]], episodes["target"], atol=1e-6)
     assert set(blob["rows"][0]) >= {"index", "success", "steps", "time_to_arrival",

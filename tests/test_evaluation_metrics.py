@@ -170,3 +170,34 @@ def test_comparison_files_must_share_set_and_success_criterion(tmp_path):
         report.read_json(tmp_path / "bad.json", "--compare")
     with pytest.raises(report.ReportError, match="cannot read --compare"):
         report.read_json(tmp_path / "missing.json", "--compare")
+
+
+def test_failure_breakdown_bins_by_start_distance_and_names_the_failures():
+    per_episode = {
+        "success": np.array([True, False, True, True, False, False, True]),
+        "initial_distance": np.array([0.2, 0.4, 0.5, 0.9, 1.1, 1.3, 1.25]),
+        "final_orientation_angle_deg": np.array([1.0, 10.0, 2.0, 3.0, 150.0, 91.0, 0.5]),
+        "limit_stops": np.array([0, 3, 0, 1, 0, 0, 0]),
+        "final_distance": np.array([0.01, 0.05, 0.01, 0.015, 0.2, 0.11, 0.019]),
+    }
+    out = metrics.failure_breakdown(per_episode, edges=(0.5, 1.0, 1.2))
+    # [0, 0.5): 0.2 ok, 0.4 failed; [0.5, 1.0): 0.5 and 0.9 ok; [1.0, 1.2): 1.1 failed;
+    # [1.2, inf): 1.3 failed, 1.25 ok.
+    assert [(b["from"], b["to"], b["episodes"], b["successes"]) for b in out["by_start_distance"]] \
+        == [(0.0, 0.5, 2, 1), (0.5, 1.0, 2, 2), (1.0, 1.2, 1, 0), (1.2, None, 2, 1)]
+    assert [b["rate"] for b in out["by_start_distance"]] == [0.5, 1.0, 0.0, 0.5]
+    assert out["failures"] == 3
+    assert out["tool_flipped"] == 2      # 150 and 91 degrees; the success at 0.5 deg not counted
+    assert out["limit_stopped"] == 1     # the failure with 3 stops; the success with 1 not counted
+    assert out["final_distance"]["median"] == pytest.approx(0.11)
+    assert out["final_distance"]["max"] == pytest.approx(0.2)
+    empty = metrics.failure_breakdown(per_episode, edges=(5.0,))
+    assert empty["by_start_distance"][1] == {"from": 5.0, "to": None, "episodes": 0,
+                                             "successes": 0, "rate": None}
+    with pytest.raises(ValueError, match="must increase"):
+        metrics.failure_breakdown(per_episode, edges=(1.0, 0.5))
+    text = report.failure_lines(out)
+    assert text[0].startswith("success by start distance: 0.0-0.5 m 50.0% (2) | ")
+    assert "1.2+ m 50.0% (2)" in text[0]
+    assert text[1].startswith("3 failures: 2 end with the tool flipped")
+    assert "median 110 mm, max 200 mm" in text[1]

@@ -16,6 +16,11 @@ repeat the last state and are ignored.
   limit_excess_steps      samples with some actuated joint outside its allowable range
   ee_path_length          length of the end effector's path, m
   success intervals       Wilson score interval (95% by default)
+
+``failure_breakdown`` says where the failures are: success by start distance (how far the end
+effector starts from its target), and how many failed episodes end with the tool flipped
+(pointing above the horizontal, more than 90 degrees from down: the arm went over the top) or
+pushed against a joint's hard stop.
 """
 
 from __future__ import annotations
@@ -167,6 +172,44 @@ def trial_summaries(success: np.ndarray, trials: Sequence[int]) -> dict[str, dic
         if not 1 <= k <= len(success):
             raise ValueError(f"trials {k} must lie in [1, {len(success)}] (the target count)")
     return {str(k): success_summary(success[:k]) for k in trials}
+
+
+# Start-distance bins of ``failure_breakdown``, m: the held-out sets span about 0.1-1.4 m.
+START_DISTANCE_EDGES = (0.5, 0.8, 1.0, 1.2)
+FLIPPED_DEG = 90.0
+
+
+def failure_breakdown(per_episode: dict[str, np.ndarray],
+                      edges: Sequence[float] = START_DISTANCE_EDGES) -> dict:
+    """Where the failures of ``episode_metrics`` output lie.
+
+    Returns {'by_start_distance': [{'from', 'to', 'episodes', 'successes', 'rate'}, ...] (bins
+    [0, e0), [e0, e1), ..., [e_last, inf), 'to' None for the last; 'rate' None for an empty
+    bin), 'failures', 'tool_flipped' (failures ending more than 90 degrees from down),
+    'limit_stopped' (failures in which a hard stop acted), 'final_distance' (``stats`` of the
+    failures' final distances, m)}.
+    """
+    m = per_episode
+    success = np.asarray(m["success"], bool)
+    start = np.asarray(m["initial_distance"], np.float64)
+    bounds = [0.0, *edges, math.inf]
+    if any(b <= a for a, b in zip(bounds, bounds[1:])):
+        raise ValueError(f"start-distance edges must increase from above 0, got {tuple(edges)}")
+    bins = []
+    for lo, hi in zip(bounds, bounds[1:]):
+        inside = (start >= lo) & (start < hi)
+        n, k = int(inside.sum()), int(success[inside].sum())
+        bins.append({"from": lo, "to": None if math.isinf(hi) else hi, "episodes": n,
+                     "successes": k, "rate": k / n if n else None})
+    failed = ~success
+    return {
+        "by_start_distance": bins,
+        "failures": int(failed.sum()),
+        "tool_flipped": int((np.asarray(m["final_orientation_angle_deg"])[failed]
+                             > FLIPPED_DEG).sum()),
+        "limit_stopped": int((np.asarray(m["limit_stops"])[failed] > 0).sum()),
+        "final_distance": stats(np.asarray(m["final_distance"], np.float64)[failed]),
+    }
 
 
 def aggregate(per_episode: dict[str, np.ndarray]) -> dict:

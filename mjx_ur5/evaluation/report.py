@@ -20,7 +20,13 @@ import numpy as np
 
 from mjx_ur5.env.config import EnvConfig
 from mjx_ur5.evaluation.evaluate import Evaluation
-from mjx_ur5.evaluation.metrics import aggregate, success_summary, trial_summaries, wilson_interval
+from mjx_ur5.evaluation.metrics import (
+    aggregate,
+    failure_breakdown,
+    success_summary,
+    trial_summaries,
+    wilson_interval,
+)
 from mjx_ur5.jsonutil import clean_json
 
 KIND = "mjx_ur5_eval"
@@ -74,6 +80,7 @@ def build_report(evaluation: Evaluation, env_cfg: EnvConfig, trials: Sequence[in
         "trials": {k: v["rate"] for k, v in by_trials.items()},
         "trials_ci95": {k: v["ci95"] for k, v in by_trials.items()},
         "metrics": aggregate(m),
+        "failures": failure_breakdown(m),
         "env": {"control_dt": env_cfg.control_dt, "episode_length": env_cfg.episode_length,
                 "arrive_threshold": env_cfg.arrive_threshold,
                 "actuated_joints": env_cfg.actuated_joints,
@@ -145,7 +152,25 @@ def text_summary(report: dict) -> str:
     lines += ["", f"joint limits: {m['episodes_outside_allowable']}/{report['num_targets']} "
               f"episodes ever outside the allowable ranges; hard stop acted "
               f"{m['limit_stops']} times in {m['episodes_with_limit_stops']} episodes"]
+    if report.get("failures"):   # reports written before the breakdown lack it
+        lines += ["", *failure_lines(report["failures"])]
     return "\n".join(lines)
+
+
+def failure_lines(f: dict) -> list[str]:
+    """The text of a ``failure_breakdown``: success by start distance, then the failures."""
+    cells = []
+    for b in f["by_start_distance"]:
+        span = f"{b['from']:.1f}+ m" if b["to"] is None else f"{b['from']:.1f}-{b['to']:.1f} m"
+        rate = "-" if b["rate"] is None else f"{100 * b['rate']:.1f}%"
+        cells.append(f"{span} {rate} ({b['episodes']})")
+    lines = ["success by start distance: " + " | ".join(cells)]
+    if f["failures"]:
+        d = f["final_distance"]
+        lines.append(f"{f['failures']} failures: {f['tool_flipped']} end with the tool flipped "
+                     f"(> 90 deg from down), a hard stop acted in {f['limit_stopped']}; final "
+                     f"distance median {1e3 * d['median']:.0f} mm, max {1e3 * d['max']:.0f} mm")
+    return lines
 
 
 def _rate_cell(rate: float, ci: Sequence[float] | None) -> str:
