@@ -22,14 +22,15 @@ included). Three things are done around Brax, all here and none in mjx_ur5:
   held-out set; its result reaches ``progress_fn``, which records the curve.
 
 Budget: a short calibration run (same settings, two small epochs) measures the start-up cost
-(compile + first evaluation) and the steady env steps/s with evaluation; the timed run then
-gets the ``num_timesteps`` that fits ``--minutes`` and stops by it. Should it run past 1.5 x
+(compile + first evaluation), the steady env steps/s of training and the seconds of one
+evaluation, apart (``calibration``); the timed run then gets the ``num_timesteps`` that fits
+``--minutes`` with its ``--evals`` evaluations (``plan_timesteps``) and stops by it. Should it run past 1.5 x
 ``--minutes`` anyway (other load on the machine), ``progress_fn`` stops it (``"stopped":
 "deadline"``).
 
 JSON (schema_version 1): {"benchmark": "peers", "device", "versions", "minutes",
 "eval_targets", "eval_seed", "results": [{"algo", "settings", "calibration": {"startup_s",
-"env_steps_per_s"}, "num_timesteps", "stopped": "num_timesteps" | "deadline", "wall_s",
+"env_steps_per_s", "eval_s"}, "num_timesteps", "stopped": "num_timesteps" | "deadline", "wall_s",
 "eval_s", "env_steps", "final_success_rate", "thresholds": {"0.9": {"wall_s", "env_steps"} |
 null, ...}, "curve": [[wall_s, env_steps, success_rate], ...]}]}
 """
@@ -142,7 +143,7 @@ class HeldOutEvaluator:
             return summarize(rollout(env, lambda obs: policy(obs, no_key)[0], keys))
 
         self._evaluate = jax.jit(evaluate)
-        self.eval_s = 0.0
+        self.eval_times: list[float] = []   # seconds of each evaluation, the first compiles
 
     def run_evaluation(self, policy_params, training_metrics, aggregate_episodes=True) -> dict:
         del aggregate_episodes
@@ -151,7 +152,7 @@ class HeldOutEvaluator:
         # different shardings, and each new one would compile the rollout again.
         params = jax.device_put(policy_params, jax.devices()[0])
         summary = jax.device_get(self._evaluate(params))
-        self.eval_s += time.perf_counter() - start
+        self.eval_times.append(time.perf_counter() - start)
         return {**training_metrics, **{f"eval/{k}": float(v) for k, v in summary.items()}}
 
 
@@ -248,18 +249,42 @@ def timed_run(algo: str, env: UR5Reach, keys: jax.Array, s: dict, num_timesteps:
             _train(algo, env, s, num_timesteps, num_evals, progress)
         except _OutOfTime:
             stopped = "deadline"
+    eval_times = [t for e in evaluators for t in e.eval_times]
     return {"curve": curve, "stopped": stopped, "wall_s": time.perf_counter() - start,
-            "eval_s": sum(e.eval_s for e in evaluators)}
+            "eval_s": sum(eval_times), "eval_times": eval_times}
 
 
 def calibrate(algo: str, env: UR5Reach, keys: jax.Array, s: dict) -> dict:
-    """Start-up seconds (compile, prefill, first evaluations) and steady env steps/s."""
+    """Start-up seconds (compile, prefill, first evaluation), steady env steps/s of training
+    alone, and seconds of one (compiled) evaluation."""
     prefill, unit = _steps_per_epoch_unit(algo, s)
     per_epoch = unit * (2 if algo == "ppo" else 20)
     run = timed_run(algo, env, keys, s, prefill + 2 * per_epoch, 3, math.inf)
     (_, _, _), (t1, n1, _), (t2, n2, _) = run["curve"]
+    return calibration(t1, t2, n2 - n1, run["eval_times"][-1])
+
+
+def calibration(t1: float, t2: float, epoch_steps: int, eval_s: float) -> dict:
+    """The calibration run's numbers from its second and third evaluation points (wall
+    seconds ``t1``, ``t2``; ``epoch_steps`` env steps between them) and the seconds of its last
+    evaluation. The epoch between the points is training plus one evaluation: with 1,000
+    held-out targets on a CPU the evaluation can outlast a small calibration epoch, so the
+    training rate leaves it out (counting it would plan a run several times too short)."""
     epoch_s = t2 - t1
-    return {"startup_s": t1 - epoch_s, "env_steps_per_s": (n2 - n1) / epoch_s}
+    train_s = max(epoch_s - eval_s, 1e-3 * epoch_s)
+    return {"startup_s": t1 - epoch_s, "env_steps_per_s": epoch_steps / train_s,
+            "eval_s": eval_s}
+
+
+def plan_timesteps(cal: dict, prefill: int, unit: int, minutes: float,
+                   evals: int) -> tuple[int, int]:
+    """(num_timesteps, epochs) that fit ``minutes``: start-up, then ``epochs`` (at most
+    ``evals``) of whole training units, each followed by one evaluation."""
+    budget = minutes * 60.0
+    train_s = max(budget - cal["startup_s"] - evals * cal.get("eval_s", 0.0), 0.1 * budget)
+    units = max(int(cal["env_steps_per_s"] * train_s) - prefill, unit) // unit
+    epochs = max(1, min(evals, units))
+    return prefill + (units // epochs) * epochs * unit, epochs
 
 
 def run_algo(algo: str, env: UR5Reach, keys: jax.Array, s: dict, minutes: float,
@@ -268,12 +293,10 @@ def run_algo(algo: str, env: UR5Reach, keys: jax.Array, s: dict, minutes: float,
     print(f"[{algo}] calibrating", flush=True)
     cal = calibrate(algo, env, keys, s)
     prefill, unit = _steps_per_epoch_unit(algo, s)
-    train_s = max(minutes * 60.0 - cal["startup_s"], 0.1 * minutes * 60.0)
-    units = max(int(cal["env_steps_per_s"] * train_s) - prefill, unit) // unit
-    epochs = max(1, min(evals, units))
-    num_timesteps = prefill + (units // epochs) * epochs * unit
+    num_timesteps, epochs = plan_timesteps(cal, prefill, unit, minutes, evals)
     print(f"[{algo}] start-up {cal['startup_s']:.0f} s, {cal['env_steps_per_s']:,.0f} env "
-          f"steps/s -> num_timesteps {num_timesteps:,} in {epochs} epochs", flush=True)
+          f"steps/s training, {cal['eval_s']:.1f} s per evaluation -> num_timesteps "
+          f"{num_timesteps:,} in {epochs} epochs", flush=True)
     run = timed_run(algo, env, keys, s, num_timesteps, epochs + 1,
                     DEADLINE_FACTOR * minutes * 60.0)
     curve = run["curve"]

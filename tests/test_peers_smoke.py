@@ -46,3 +46,21 @@ def test_evaluator_hook_is_scoped_and_deterministic_only(env):
             acting.Evaluator(None, lambda params: None, num_eval_envs=1, episode_length=200,
                              action_repeat=1, key=None)
     assert acting.Evaluator is original
+
+
+def test_calibration_keeps_evaluation_out_of_the_training_rate_and_plans_around_it():
+    # An epoch of 20,480 env steps between the points at 30 s and 36 s, 4 s of it evaluating:
+    # training ran at 20,480 / 2 s, and start-up was 30 - 6 s.
+    cal = peers.calibration(30.0, 36.0, 20_480, 4.0)
+    assert cal == {"startup_s": 24.0, "env_steps_per_s": 10_240.0, "eval_s": 4.0}
+    # 12 minutes: 720 - 24 s start-up - 12 x 4 s of evaluations = 648 s of training, 648 PPO
+    # units of 10,240 steps, 54 per epoch.
+    steps, epochs = peers.plan_timesteps(cal, 0, 10_240, 12.0, 12)
+    assert (steps, epochs) == (54 * 12 * 10_240, 12)
+    # Counting the evaluation as training time (20,480 / 6 s) planned ~2.3M steps: 2.8x short.
+    naive = int(20_480 / 6.0 * (720 - 24)) // 10_240 * 10_240
+    assert steps > 2.5 * naive
+    # SAC-style prefill counts before the first epoch; a tiny budget still trains one unit.
+    steps, epochs = peers.plan_timesteps({**cal, "eval_s": 0.0}, 4_096, 64, 0.5, 10)
+    assert epochs == 10 and (steps - 4_096) % (10 * 64) == 0
+    assert peers.plan_timesteps(cal, 0, 10_240, 0.01, 12) == (10_240, 1)
