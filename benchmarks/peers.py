@@ -24,9 +24,9 @@ included). Three things are done around Brax, all here and none in mjx_ur5:
 Budget: a short calibration run (same settings, two small epochs) measures the start-up cost
 (compile + first evaluation), the steady env steps/s of training and the seconds of one
 evaluation, apart (``calibration``); the timed run then gets the ``num_timesteps`` that fits
-``--minutes`` with its ``--evals`` evaluations (``plan_timesteps``) and stops by it. Should it run past 1.5 x
-``--minutes`` anyway (other load on the machine), ``progress_fn`` stops it (``"stopped":
-"deadline"``).
+``--minutes`` with its ``--evals`` evaluations (``plan_timesteps``) and stops by it. Should
+it run past 1.5 x ``--minutes`` anyway (other load on the machine), ``progress_fn`` stops it
+(``"stopped": "deadline"``).
 
 JSON (schema_version 1): {"benchmark": "peers", "device", "versions", "minutes",
 "eval_targets", "eval_seed", "results": [{"algo", "settings", "calibration": {"startup_s",
