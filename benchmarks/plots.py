@@ -157,11 +157,13 @@ def plot_success_vs_wallclock(documents: Sequence[Document], path: Path) -> Path
         # tab20: enough distinct colours for every trainer of a panel (the default cycle
         # repeats after ten).
         colours = matplotlib.colormaps["tab20"].colors
+        # A panel judged on more than one target-set size names each line's.
+        sizes = {eval_targets(document, result) for document, result in drawn}
         for i, (document, result) in enumerate(drawn):
             curve = result["curve"]
             style = "--" if document.get("benchmark") == "peers" else "-"
             axes.plot([point[0] for point in curve], [point[2] for point in curve],
-                      style, marker=".", label=trainer_name(result),
+                      style, marker=".", label=curve_label(document, result, len(sizes) > 1),
                       color=colours[i % len(colours)])
         axes.axvline(TIME_BUDGET_S, color="grey", linestyle="--", linewidth=1)
         axes.axhline(SUCCESS_TARGET, color="grey", linestyle="--", linewidth=1)
@@ -172,6 +174,18 @@ def plot_success_vs_wallclock(documents: Sequence[Document], path: Path) -> Path
         axes.grid(True, alpha=0.3)
         axes.legend(fontsize="x-small", ncol=2 if len(drawn) > 8 else 1)
     return _save(figure, path)
+
+
+def eval_targets(document: Document, result: dict) -> int | None:
+    """How many held-out targets judged ``result``: time_to_success records it per trainer,
+    peers per file; None where neither does."""
+    return result.get("num_eval_targets", document.get("eval_targets"))
+
+
+def curve_label(document: Document, result: dict, name_targets: bool) -> str:
+    """The trainer's name, with its target-set size if ``name_targets`` and it is known."""
+    size = eval_targets(document, result)
+    return trainer_name(result) + (f", {size:,} targets" if name_targets and size else "")
 
 
 def _has_curve(result: dict, device: str) -> bool:

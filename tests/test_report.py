@@ -255,6 +255,17 @@ def test_plots_written(tmp_path, capsys):
     assert "not read" in capsys.readouterr().out   # the broken file is named, not fatal
 
 
+def test_curve_labels_name_the_target_set_where_a_panel_mixes_sizes():
+    ddpg, ppo = TIME_TO_SUCCESS["results"][0], PEERS["results"][0]
+    assert plots.eval_targets(TIME_TO_SUCCESS, ddpg) == 1000     # per trainer
+    assert plots.eval_targets(PEERS, ppo) == 100                 # per file
+    assert plots.eval_targets({}, {}) is None
+    assert plots.curve_label(PEERS, ppo, True) == "Brax PPO, 100 targets"
+    assert plots.curve_label(TIME_TO_SUCCESS, ddpg, True) == "ddpg_fast, 1,000 targets"
+    assert plots.curve_label(PEERS, ppo, False) == "Brax PPO"
+    assert plots.curve_label({}, ppo, True) == "Brax PPO"
+
+
 def test_plots_skip_missing_inputs(tmp_path, capsys):
     (tmp_path / "env.json").write_text(json.dumps(env_sps_document(CPU, 10.0)))
     plots.main(["--results", str(tmp_path), "--out", str(tmp_path / "png")])
