@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
-# Session 5's first device call. Run from the repo root with carry [".whl"]
-# (../shared/tools/device-wheels.sh); about 9 minutes on one GPU.
+# The next device call, prepared in session 5 (no machine could be started then). Run from
+# the repo root with carry [".whl"] (../shared/tools/device-wheels.sh); ~9 minutes on one GPU.
 # 1. Where the GPU's start-up goes, phase by phase, with and without CUDA-graph command
 #    buffers, and with 16 threads for XLA's LLVM compilation (a flag this jaxlib lacks is
 #    recorded as an error).
