@@ -21,6 +21,7 @@ import numpy as np
 from mjx_ur5.env.config import EnvConfig
 from mjx_ur5.evaluation.evaluate import Evaluation
 from mjx_ur5.evaluation.metrics import (
+    FLIPPED_DEG,
     aggregate,
     failure_breakdown,
     success_summary,
@@ -152,9 +153,7 @@ def text_summary(report: dict) -> str:
     lines += ["", f"joint limits: {m['episodes_outside_allowable']}/{report['num_targets']} "
               f"episodes ever outside the allowable ranges; hard stop acted "
               f"{m['limit_stops']} times in {m['episodes_with_limit_stops']} episodes"]
-    if report.get("failures"):   # reports written before the breakdown lack it
-        lines += ["", *failure_lines(report["failures"])]
-    return "\n".join(lines)
+    return "\n".join([*lines, "", *failure_lines(report["failures"])])
 
 
 def failure_lines(f: dict) -> list[str]:
@@ -168,8 +167,9 @@ def failure_lines(f: dict) -> list[str]:
     if f["failures"]:
         d = f["final_distance"]
         lines.append(f"{f['failures']} failures: {f['tool_flipped']} end with the tool flipped "
-                     f"(> 90 deg from down), a hard stop acted in {f['limit_stopped']}; final "
-                     f"distance median {1e3 * d['median']:.0f} mm, max {1e3 * d['max']:.0f} mm")
+                     f"(> {FLIPPED_DEG:.0f} deg from down), a hard stop acted in "
+                     f"{f['limit_stopped']}; final distance median {1e3 * d['median']:.0f} mm, "
+                     f"max {1e3 * d['max']:.0f} mm")
     return lines
 
 
