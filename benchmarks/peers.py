@@ -249,9 +249,8 @@ def timed_run(algo: str, env: UR5Reach, keys: jax.Array, s: dict, num_timesteps:
             _train(algo, env, s, num_timesteps, num_evals, progress)
         except _OutOfTime:
             stopped = "deadline"
-    eval_times = [t for e in evaluators for t in e.eval_times]
     return {"curve": curve, "stopped": stopped, "wall_s": time.perf_counter() - start,
-            "eval_s": sum(eval_times), "eval_times": eval_times}
+            "eval_times": [t for e in evaluators for t in e.eval_times]}
 
 
 def calibrate(algo: str, env: UR5Reach, keys: jax.Array, s: dict) -> dict:
@@ -281,7 +280,7 @@ def plan_timesteps(cal: dict, prefill: int, unit: int, minutes: float,
     """(num_timesteps, epochs) that fit ``minutes``: start-up, then ``epochs`` (at most
     ``evals``) of whole training units, each followed by one evaluation."""
     budget = minutes * 60.0
-    train_s = max(budget - cal["startup_s"] - evals * cal.get("eval_s", 0.0), 0.1 * budget)
+    train_s = max(budget - cal["startup_s"] - evals * cal["eval_s"], 0.1 * budget)
     units = max(int(cal["env_steps_per_s"] * train_s) - prefill, unit) // unit
     epochs = max(1, min(evals, units))
     return prefill + (units // epochs) * epochs * unit, epochs
@@ -302,7 +301,7 @@ def run_algo(algo: str, env: UR5Reach, keys: jax.Array, s: dict, minutes: float,
     curve = run["curve"]
     thresholds = first_crossings(curve, THRESHOLDS)
     return {"algo": algo, "settings": s, "calibration": cal, "num_timesteps": num_timesteps,
-            "stopped": run["stopped"], "wall_s": run["wall_s"], "eval_s": run["eval_s"],
+            "stopped": run["stopped"], "wall_s": run["wall_s"], "eval_s": sum(run["eval_times"]),
             "env_steps": curve[-1][1], "final_success_rate": curve[-1][2],
             "thresholds": thresholds, "curve": curve}
 
