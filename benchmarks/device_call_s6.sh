@@ -1,12 +1,12 @@
 #!/usr/bin/env bash
-# Session 6's first device call (one GPU, carry [".whl"]; ~9.5 min): the two earlier prepared
+# Session 6's first device call (one GPU, carry [".whl"]; ~7.5 min): the two earlier prepared
 # calls' most-needed parts in one call, since a machine is released 30 s after a call and a
 # second start may not come.
 # 1. Today's GPU preset, DDPG, 1.25 minutes, 1,000 held-out targets: the 60-s mark (issue 3).
-# 2. Brax PPO on our env, 4,096 envs, the same 1,000 targets, 3.6 minutes (issue 6's peers;
-#    step 1 is the same-machine comparison).
-# 3. train_sps.py at the GPU preset, DDPG and TD3 (issue 6's training throughput).
-# device_next_call.sh's start-up sweep (compile_time.py) is the next call if time is left.
+# 2. Brax PPO on our env, 4,096 envs, the same 1,000 targets, 3.3 minutes (3x the 66-s mark;
+#    issue 6's peers; step 1 is the same-machine comparison).
+# Cut to these two (~7.5 min) when a machine taken back mid-call left 593 s of device time;
+# train_sps.py and compile_time.py on the GPU stay in device_next_call.sh.
 set -u
 source benchmarks/device_setup.sh
 rm -rf /tmp/runs
@@ -15,8 +15,5 @@ timeout 135 python3 benchmarks/time_to_success.py --json "$out/tts.json" --minut
   --algo ddpg 2>&1 | grep -v -i "warp\|tensorboardx" | grep -v "\] eval\b" \
   | grep -v "^\[.*\] [0-9]" | tail -12
 (cd /tmp/runs && tar czf $out/runs_csv.tgz */metrics.csv */summary.json */config.json)
-timeout 330 python3 benchmarks/peers.py --json "$out/peers_gpu_ppo.json" --minutes 3.6 \
-  --algos ppo --num-envs 4096 --eval-targets 1000 --evals 14 2>&1 | grep -v -i "warp" | tail -30
-timeout 120 python3 benchmarks/train_sps.py --algo ddpg td3 --num-envs 4096 --batch-size 4096 \
-  --hidden 256 --updates-per-step 4 --iterations 10 --json "$out/train_sps_gpu.json" 2>&1 \
-  | grep -v -i "warp" | tail -20
+timeout 320 python3 benchmarks/peers.py --json "$out/peers_gpu_ppo.json" --minutes 3.3 \
+  --algos ppo --num-envs 4096 --eval-targets 1000 --evals 12 2>&1 | grep -v -i "warp" | tail -30
