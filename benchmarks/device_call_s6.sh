@@ -16,4 +16,4 @@ timeout 135 python3 benchmarks/time_to_success.py --json "$out/tts.json" --minut
   | grep -v "^\[.*\] [0-9]" | tail -12
 (cd /tmp/runs && tar czf $out/runs_csv.tgz */metrics.csv */summary.json */config.json)
 timeout 320 python3 benchmarks/peers.py --json "$out/peers_gpu_ppo.json" --minutes 3.3 \
-  --algos ppo --num-envs 4096 --eval-targets 1000 --evals 12 2>&1 | grep -v -i "warp" | tail -30
+  --algos ppo --num-envs 4096 --eval-targets 1000 --evals 12 2>&1 | grep --line-buffered -v -i "warp"
