@@ -15,5 +15,6 @@ timeout 135 python3 benchmarks/time_to_success.py --json "$out/tts.json" --minut
   --algo ddpg 2>&1 | grep -v -i "warp\|tensorboardx" | grep -v "\] eval\b" \
   | grep -v "^\[.*\] [0-9]" | tail -12
 (cd /tmp/runs && tar czf $out/runs_csv.tgz */metrics.csv */summary.json */config.json)
+[ "${1:-}" = ddpg-only ] && exit 0  # the last ~300 s of device time: step 1 alone
 timeout 170 python3 benchmarks/peers.py --json "$out/peers_gpu_ppo.json" --minutes 1.5 \
   --algos ppo --num-envs 4096 --eval-targets 1000 --evals 8 2>&1 | grep --line-buffered -v -i "warp"
