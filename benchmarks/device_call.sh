@@ -1,0 +1,48 @@
+#!/usr/bin/env bash
+# The prepared GPU call (device tool), not yet run: sessions 5 and 6 got no machine that
+# finished a call. Run from the repo root on the lent machine with carry [".whl"]
+# (../shared/tools/device-wheels.sh), naming the steps to run in order:
+#   bash benchmarks/device_call.sh ddpg ppo train_sps compile_time
+# Steps (seconds on one GPU, start-up included; pick what fits the device time left):
+#   ddpg          ~130  our GPU preset, DDPG, 1.25 min, 1,000 held-out targets: issue 3's
+#                       60-s mark (the run's metrics come back as runs_csv.tgz)
+#   ppo           ~330  Brax PPO on our env, 4,096 envs, the same 1,000 targets, $PPO_MINUTES
+#                       (default 3.6: 3x the 72-s H200 time to 99%); `ddpg` in the same call
+#                       is its same-machine comparison (issue 6's peers)
+#   train_sps     ~120  the fused iteration's env steps/s and updates/s at the GPU preset,
+#                       DDPG and TD3, compile apart (issue 6)
+#   compile_time  ~270  start-up phase by phase: default, command buffers off, 16 compile
+#                       threads (a flag this jaxlib lacks is recorded as an error)
+# Every step streams its lines, so a call cut at the device limit still shows how far it got.
+set -u
+[ $# -gt 0 ] || { echo "name the steps: ddpg ppo train_sps compile_time" >&2; exit 2; }
+for step in "$@"; do
+  case $step in ddpg|ppo|train_sps|compile_time) ;;
+    *) echo "unknown step '$step': choose from ddpg ppo train_sps compile_time" >&2; exit 2;;
+  esac
+done
+source benchmarks/device_setup.sh
+quiet() { grep --line-buffered -v -i "warp\|tensorboardx"; }
+for step in "$@"; do
+  echo "== $step $(date -u +%H:%M:%S)"
+  case $step in
+    ddpg)
+      rm -rf /tmp/runs
+      timeout 135 python3 benchmarks/time_to_success.py --json "$out/tts.json" --minutes 1.25 \
+        --keep-runs /tmp/runs --note "device_call.sh ddpg: the GPU preset" --trainer ddpg -- \
+        --algo ddpg 2>&1 | quiet | grep --line-buffered -v "\] eval\b\|^\[.*\] [0-9]"
+      (cd /tmp/runs && tar czf "$out/runs_csv.tgz" */metrics.csv */summary.json */config.json);;
+    ppo)
+      timeout 330 python3 benchmarks/peers.py --json "$out/peers_gpu_ppo.json" \
+        --minutes "${PPO_MINUTES:-3.6}" --algos ppo --num-envs 4096 --eval-targets 1000 \
+        --evals 14 2>&1 | quiet;;
+    train_sps)
+      timeout 170 python3 benchmarks/train_sps.py --algo ddpg td3 --num-envs 4096 \
+        --batch-size 4096 --hidden 256 --updates-per-step 4 --iterations 10 \
+        --json "$out/train_sps_gpu.json" 2>&1 | quiet;;
+    compile_time)
+      timeout 270 python3 benchmarks/compile_time.py --json "$out/compile_time_gpu.json" \
+        --timeout 110 --xla-flags=default --xla-flags=--xla_gpu_enable_command_buffer= \
+        --xla-flags=--xla_gpu_force_compilation_parallelism=16 2>&1 | quiet;;
+  esac
+done
