@@ -15,11 +15,11 @@
 #                       threads (a flag this jaxlib lacks is recorded as an error)
 # Every step streams its lines, so a call cut at the device limit still shows how far it got.
 set -u
-[ $# -gt 0 ] || { echo "name the steps: ddpg ppo train_sps compile_time" >&2; exit 2; }
+STEPS="ddpg ppo train_sps compile_time"   # the steps the case below runs
+[ $# -gt 0 ] || { echo "name the steps: $STEPS" >&2; exit 2; }
 for step in "$@"; do
-  case $step in ddpg|ppo|train_sps|compile_time) ;;
-    *) echo "unknown step '$step': choose from ddpg ppo train_sps compile_time" >&2; exit 2;;
-  esac
+  [[ " $STEPS " == *" $step "* ]] || {
+    echo "unknown step '$step': choose from $STEPS" >&2; exit 2; }
 done
 source benchmarks/device_setup.sh
 quiet() { grep --line-buffered -v -i "warp\|tensorboardx"; }
