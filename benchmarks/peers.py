@@ -1,7 +1,7 @@
 """Brax's PPO and SAC trainers on our reach env: held-out success against wall-clock.
 
     python benchmarks/peers.py --json PATH --minutes M [--algos ppo sac] [--num-envs N] \
-        [--evals 10] [--eval-targets 100] [--eval-seed 1000]
+        [--evals 10] [--eval-targets 100] [--eval-seed 1000] [--seed 0]
 
 Each algorithm runs ``brax.training.agents.{ppo,sac}.train`` on ``make_env()`` (our defaults) on
 JAX's default device, the one our own trainers use, and is judged like them
@@ -175,20 +175,20 @@ def held_out_evaluation(env: UR5Reach, keys: jax.Array) -> Iterator[list[HeldOut
         acting.Evaluator = original
 
 
-def ppo_settings(num_envs: int) -> dict[str, Any]:
+def ppo_settings(num_envs: int, seed: int = 0) -> dict[str, Any]:
     """Brax-style PPO for a short reach run: 8 unrolls of 10 steps per update, 4 epochs."""
     return dict(num_envs=num_envs, episode_length=200, unroll_length=10, batch_size=num_envs,
                 num_minibatches=8, num_updates_per_batch=4, learning_rate=3e-4,
                 entropy_cost=1e-2, discounting=0.97, gae_lambda=0.95, clipping_epsilon=0.3,
                 reward_scaling=10.0, normalize_observations=True, policy_hidden=HIDDEN,
-                value_hidden=HIDDEN, seed=0)
+                value_hidden=HIDDEN, seed=seed)
 
 
-def sac_settings(num_envs: int) -> dict[str, Any]:
+def sac_settings(num_envs: int, seed: int = 0) -> dict[str, Any]:
     """Brax-style SAC: 8 updates of 256 per actor step of num_envs transitions."""
     return dict(num_envs=num_envs, episode_length=200, batch_size=256, grad_updates_per_step=8,
                 learning_rate=3e-4, discounting=0.97, tau=0.005, reward_scaling=10.0,
-                min_replay_size=4096, normalize_observations=True, hidden=HIDDEN, seed=0)
+                min_replay_size=4096, normalize_observations=True, hidden=HIDDEN, seed=seed)
 
 
 DEFAULT_NUM_ENVS = {"ppo": 128, "sac": 64}
@@ -316,13 +316,15 @@ def main(argv: list[str]) -> None:
     p.add_argument("--evals", type=int, default=10, help="held-out evaluations after start")
     p.add_argument("--eval-targets", type=int, default=100)
     p.add_argument("--eval-seed", type=int, default=1000)
+    p.add_argument("--seed", type=int, default=0,
+                   help="seed of every trainer (networks, exploration, training targets)")
     args = p.parse_args(argv)
     _brax_compat.install()
     env = make_env()
     keys = target_set_keys(args.eval_seed, args.eval_targets)
     results = []
     for algo in args.algos:
-        settings = SETTINGS[algo](args.num_envs or DEFAULT_NUM_ENVS[algo])
+        settings = SETTINGS[algo](args.num_envs or DEFAULT_NUM_ENVS[algo], args.seed)
         results.append(run_algo(algo, env, keys, settings, args.minutes, args.evals))
     document = {"benchmark": "peers", "schema_version": 1,
                 "timestamp": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),

@@ -64,3 +64,11 @@ def test_calibration_keeps_evaluation_out_of_the_training_rate_and_plans_around_
     steps, epochs = peers.plan_timesteps({**cal, "eval_s": 0.0}, 4_096, 64, 0.5, 10)
     assert epochs == 10 and (steps - 4_096) % (10 * 64) == 0
     assert peers.plan_timesteps(cal, 0, 10_240, 0.01, 12) == (10_240, 1)
+
+
+@pytest.mark.parametrize("algo", sorted(peers.SETTINGS))
+def test_seed_reaches_the_trainer_settings(algo):
+    # --seed is passed through to Brax's `train(seed=...)`; the default stays 0 (the runs
+    # committed before the flag existed).
+    assert peers.SETTINGS[algo](8)["seed"] == 0
+    assert peers.SETTINGS[algo](8, 3)["seed"] == 3
