@@ -310,8 +310,12 @@ def render_time_to_success(document: dict[str, Any]) -> str:
 
 
 def trainer_name(result: dict[str, Any]) -> str:
-    """A result's trainer: its own name, or Brax's algorithm in capitals."""
-    return result.get("trainer") or f"Brax {result['algo'].upper()}"
+    """A result's trainer: its own name, or Brax's algorithm in capitals, with its seed where
+    that is not the default 0 (so that two seeds of one trainer can be told apart)."""
+    if result.get("trainer"):
+        return result["trainer"]
+    seed = (result.get("settings") or {}).get("seed", 0)
+    return f"Brax {result['algo'].upper()}" + (f" (seed {seed})" if seed else "")
 
 
 def render_peers(document: dict[str, Any]) -> str:

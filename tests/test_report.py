@@ -264,6 +264,8 @@ def test_curve_labels_name_the_target_set_where_a_panel_mixes_sizes():
     assert plots.curve_label(TIME_TO_SUCCESS, ddpg, True) == "ddpg_fast, 1,000 targets"
     assert plots.curve_label(PEERS, ppo, False) == "Brax PPO"
     assert plots.curve_label({}, ppo, True) == "Brax PPO"
+    seed1 = {**ppo, "settings": {**ppo.get("settings", {}), "seed": 1}}
+    assert plots.curve_label(PEERS, seed1, True) == "Brax PPO (seed 1), 100 targets"
 
 
 def test_plots_skip_missing_inputs(tmp_path, capsys):
