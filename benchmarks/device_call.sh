@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
-# The prepared GPU call (device tool), not yet run: sessions 5 and 6 got no machine that
-# finished a call. Run from the repo root on the lent machine with carry [".whl"]
+# The GPU call (device tool). Session 7 ran `PPO_MINUTES=2.5 ... ddpg ppo`, then `train_sps`,
+# on an H200 (results/time_to_success_h200_s7.json, peers_h200_ppo.json, train_sps_h200.json);
+# `compile_time` and any H100 run are still to do. Run from the repo root on the lent machine with carry [".whl"]
 # (../shared/tools/device-wheels.sh), naming the steps to run in order:
 #   bash benchmarks/device_call.sh ddpg ppo train_sps compile_time
 # Steps (seconds on one GPU, start-up included; pick what fits the device time left):
