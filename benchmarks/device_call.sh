@@ -1,12 +1,14 @@
 #!/usr/bin/env bash
-# The GPU call (device tool). Session 7 ran `PPO_MINUTES=2.5 ... ddpg ppo`, then `train_sps`,
-# on an H200 (results/time_to_success_h200_s7.json, peers_h200_ppo.json, train_sps_h200.json);
-# `compile_time` and any H100 run are still to do. Run from the repo root on the lent machine with carry [".whl"]
+# The GPU call (device tool). Session 7 ran `PPO_MINUTES=2.5 ... ddpg ppo`, then `train_sps`
+# and, by hand, what is now `DDPG_SEED=1 ... ddpg`, on an H200 (results/time_to_success_h200_s7.json,
+# peers_h200_ppo.json, train_sps_h200.json); `compile_time` and any H100 run are still to do.
+# Run from the repo root on the lent machine with carry [".whl"]
 # (../shared/tools/device-wheels.sh), naming the steps to run in order:
 #   bash benchmarks/device_call.sh ddpg ppo train_sps compile_time
 # Steps (seconds on one GPU, start-up included; pick what fits the device time left):
 #   ddpg          ~130  our GPU preset, DDPG, 1.25 min, 1,000 held-out targets: issue 3's
-#                       60-s mark (the run's metrics come back as runs_csv.tgz)
+#                       60-s mark (the run's metrics come back as runs_csv.tgz); $DDPG_SEED
+#                       (default 0) picks the seed, the trainer is then named ddpg_seedN
 #   ppo           ~330  Brax PPO on our env, 4,096 envs, the same 1,000 targets, $PPO_MINUTES
 #                       (default 3.6: 3x the 72-s H200 time to 99%); `ddpg` in the same call
 #                       is its same-machine comparison (issue 6's peers)
@@ -30,8 +32,9 @@ for step in "$@"; do
     ddpg)
       rm -rf /tmp/runs
       timeout 135 python3 benchmarks/time_to_success.py --json "$out/tts.json" --minutes 1.25 \
-        --keep-runs /tmp/runs --note "device_call.sh ddpg: the GPU preset" --trainer ddpg -- \
-        --algo ddpg 2>&1 | quiet | grep --line-buffered -v "\] eval\b\|^\[.*\] [0-9]"
+        --keep-runs /tmp/runs --note "device_call.sh ddpg: the GPU preset" \
+        --trainer "ddpg${DDPG_SEED:+_seed$DDPG_SEED}" -- --algo ddpg --seed "${DDPG_SEED:-0}" \
+        2>&1 | quiet | grep --line-buffered -v "\] eval\b\|^\[.*\] [0-9]"
       (cd /tmp/runs && tar czf "$out/runs_csv.tgz" */metrics.csv */summary.json */config.json);;
     ppo)
       timeout 330 python3 benchmarks/peers.py --json "$out/peers_gpu_ppo.json" \
