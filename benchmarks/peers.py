@@ -184,11 +184,22 @@ def ppo_settings(num_envs: int, seed: int = 0) -> dict[str, Any]:
                 value_hidden=HIDDEN, seed=seed)
 
 
-def sac_settings(num_envs: int, seed: int = 0) -> dict[str, Any]:
-    """Brax-style SAC: 8 updates of 256 per actor step of num_envs transitions."""
-    return dict(num_envs=num_envs, episode_length=200, batch_size=256, grad_updates_per_step=8,
-                learning_rate=3e-4, discounting=0.97, tau=0.005, reward_scaling=10.0,
-                min_replay_size=4096, normalize_observations=True, hidden=HIDDEN, seed=seed)
+def sac_settings(num_envs: int, seed: int = 0, batch_size: int = 256,
+                 grad_updates_per_step: int = 8,
+                 max_replay_size: int | None = None) -> dict[str, Any]:
+    """Brax-style SAC: ``grad_updates_per_step`` updates of ``batch_size`` per actor step of
+    num_envs transitions (defaults: the CPU run's 8 of 256). ``max_replay_size`` None is
+    Brax's default (the whole run); on a GPU give our trainer's buffer size."""
+    s = dict(num_envs=num_envs, episode_length=200, batch_size=batch_size,
+             grad_updates_per_step=grad_updates_per_step, learning_rate=3e-4, discounting=0.97,
+             tau=0.005, reward_scaling=10.0, min_replay_size=max(4096, batch_size),
+             normalize_observations=True, hidden=HIDDEN, seed=seed)
+    if max_replay_size is not None:
+        if max_replay_size < s["min_replay_size"] + num_envs:
+            raise ValueError(f"--sac-replay-size {max_replay_size} must hold the prefill "
+                             f"({s['min_replay_size']}) and one actor step ({num_envs})")
+        s["max_replay_size"] = max_replay_size
+    return s
 
 
 DEFAULT_NUM_ENVS = {"ppo": 128, "sac": 64}
@@ -318,13 +329,30 @@ def main(argv: list[str]) -> None:
     p.add_argument("--eval-seed", type=int, default=1000)
     p.add_argument("--seed", type=int, default=0,
                    help="seed of every trainer (networks, exploration, training targets)")
+    p.add_argument("--sac-batch-size", type=int, default=256,
+                   help="SAC's minibatch (on a GPU: our preset's 4096)")
+    p.add_argument("--sac-updates-per-step", type=int, default=8,
+                   help="SAC's gradient updates per actor step of num_envs transitions")
+    p.add_argument("--sac-replay-size", type=int, default=None,
+                   help="SAC's replay capacity (default Brax's: the whole run)")
     args = p.parse_args(argv)
+    for flag in ("sac_batch_size", "sac_updates_per_step"):
+        if getattr(args, flag) < 1:
+            p.error(f"--{flag.replace('_', '-')} must be >= 1, got {getattr(args, flag)}")
     _brax_compat.install()
     env = make_env()
     keys = target_set_keys(args.eval_seed, args.eval_targets)
     results = []
     for algo in args.algos:
-        settings = SETTINGS[algo](args.num_envs or DEFAULT_NUM_ENVS[algo], args.seed)
+        num_envs = args.num_envs or DEFAULT_NUM_ENVS[algo]
+        if algo == "sac":
+            try:
+                settings = sac_settings(num_envs, args.seed, args.sac_batch_size,
+                                        args.sac_updates_per_step, args.sac_replay_size)
+            except ValueError as e:
+                p.error(str(e))
+        else:
+            settings = SETTINGS[algo](num_envs, args.seed)
         results.append(run_algo(algo, env, keys, settings, args.minutes, args.evals))
     document = {"benchmark": "peers", "schema_version": 1,
                 "timestamp": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),

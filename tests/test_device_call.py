@@ -20,7 +20,7 @@ def _run(*steps: str, tmp_path: Path) -> subprocess.CompletedProcess:
 def test_no_steps_is_refused(tmp_path):
     proc = _run(tmp_path=tmp_path)
     assert proc.returncode == 2
-    assert "name the steps: ddpg ppo train_sps compile_time" in proc.stderr
+    assert "name the steps: ddpg ppo sac train_sps compile_time" in proc.stderr
     assert list(tmp_path.iterdir()) == []
 
 

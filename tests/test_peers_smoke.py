@@ -72,3 +72,18 @@ def test_seed_reaches_the_trainer_settings(algo):
     # committed before the flag existed).
     assert peers.SETTINGS[algo](8)["seed"] == 0
     assert peers.SETTINGS[algo](8, 3)["seed"] == 3
+
+
+def test_sac_gpu_settings_and_refusals(capsys):
+    # The GPU run's SAC: our preset's batch and samples per transition, a bounded buffer; the
+    # prefill is never smaller than one minibatch.
+    s = peers.sac_settings(4096, 0, 4096, 4, 1_000_000)
+    assert (s["batch_size"], s["grad_updates_per_step"], s["max_replay_size"]) == (4096, 4,
+                                                                                   1_000_000)
+    assert peers.sac_settings(64, 0, 8192)["min_replay_size"] == 8192
+    assert "max_replay_size" not in peers.sac_settings(64)
+    with pytest.raises(ValueError, match="must hold the prefill"):
+        peers.sac_settings(4096, 0, 4096, 4, 5000)
+    with pytest.raises(SystemExit):
+        peers.main(["--json", "x.json", "--algos", "sac", "--sac-updates-per-step", "0"])
+    assert "--sac-updates-per-step must be >= 1, got 0" in capsys.readouterr().err
