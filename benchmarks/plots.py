@@ -71,6 +71,15 @@ def device_label(document: Document) -> str:
     return f"CPU, {cores} cores" if cores else "CPU"
 
 
+def run_labels(documents: Sequence[Document]) -> list[str]:
+    """Each document's device label, with its date where several share a device (runs on
+    different days are not to be read as one sweep)."""
+    kinds = [((d.get("device") or {}).get("platform", "cpu"),
+              (d.get("device") or {}).get("device_kind")) for d in documents]
+    return [f"{device_label(d)}, {str(d.get('timestamp', ''))[:10]}" if kinds.count(kind) > 1
+            else device_label(d) for kind, d in zip(kinds, documents)]
+
+
 def _save(figure: Figure, path: Path) -> Path:
     path.parent.mkdir(parents=True, exist_ok=True)
     figure.tight_layout()
@@ -121,8 +130,7 @@ def plot_train_throughput(documents: Sequence[Document], path: Path) -> Path:
     """
     figure = Figure(figsize=(11, 4.5))
     env_axes, update_axes = figure.subplots(1, 2)
-    for document in documents:
-        device = device_label(document)
+    for document, device in zip(documents, run_labels(documents)):
         by_batch: dict[tuple[str, int], list[dict]] = defaultdict(list)
         by_envs: dict[tuple[str, int], list[dict]] = defaultdict(list)
         for row in document["results"]:

@@ -12,7 +12,9 @@ which takes 13.5 minutes on a CPU), read from its metrics.csv and summary.json.
 
 JSON (schema_version 1): {"benchmark": "time_to_success", "device", "versions", "minutes"
 (null if every result was read), "note"?, "results": [{"trainer", "flags", "source"?,
-"compile_s", "wall_s", "env_steps", "final_success_rate", "num_eval_targets",
+"compile_s", "setup_s"?, "first_iteration_s"? (start-up outside compile_s, inside wall_s;
+runs from before they were recorded lack them), "wall_s", "env_steps", "final_success_rate",
+"num_eval_targets",
 "thresholds": {"0.9": {"wall_s", "env_steps"} | null, ...},
 "curve": [[wall_s, env_steps, success_rate], ...]}]}
 """
@@ -39,6 +41,8 @@ from mjx_ur5.training.records import METRICS_CSV, read_metrics  # noqa: E402
 from mjx_ur5.training.run import train  # noqa: E402
 
 THRESHOLDS = (0.9, 0.95, 0.99)
+# The start-up outside compile_s, as summary.json names it (runs before session 8 lack them).
+STARTUP_FIELDS = {"setup_s": "setup_seconds", "first_iteration_s": "first_iteration_seconds"}
 
 
 def run_trainer(name: str, flags: list[str], minutes: float, root: Path) -> dict:
@@ -48,6 +52,8 @@ def run_trainer(name: str, flags: list[str], minutes: float, root: Path) -> dict
                               str(root / name), "--no-progress"])
     result = train(config_from_args(args, backend), log=lambda msg: print(f"[{name}] {msg}"))
     return {"trainer": name, "flags": flags, "compile_s": result.compile_seconds,
+            "setup_s": result.setup_seconds,
+            "first_iteration_s": result.first_iteration_seconds,
             "wall_s": result.wall_seconds, "env_steps": result.env_steps,
             "final_success_rate": result.eval_success_rate,
             "num_eval_targets": result.num_eval_targets,
@@ -78,6 +84,7 @@ def from_run(name: str, path: Path) -> dict:
     config = path / "config.json" if path.is_dir() else None
     return {"trainer": name, "flags": [], "source": str(path),
             "compile_s": info["compile_seconds"], "wall_s": info["wall_seconds"],
+            **{ours: info[theirs] for ours, theirs in STARTUP_FIELDS.items() if theirs in info},
             "env_steps": info["env_steps"], "final_success_rate": info["eval_success_rate"],
             "num_eval_targets": info["num_eval_targets"],
             **({"config": json.loads(config.read_text())} if config and config.is_file()

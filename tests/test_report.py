@@ -301,3 +301,15 @@ def test_compile_time_table():
     failed = row_of(text, "`--xla_gpu_no_such_flag`")
     assert failed[1] == "failed: exit -6: unknown flag"
     assert "DDPG, 4,096 envs, batch 4,096, 16 env steps and 64 updates" in text
+
+
+def test_run_labels_date_the_runs_that_share_a_device():
+    cpu = {"device": {"platform": "cpu", "cpu_cores": 2}}
+    gpu = {"device": {"platform": "gpu", "device_kind": "NVIDIA H200"}}
+    # The older CPU file records no core count: still the same device kind.
+    docs = [{"device": {"platform": "cpu"}, "timestamp": "2026-12-14T01:35:19Z"},
+            {**gpu, "timestamp": "2026-12-15T22"},
+            {**cpu, "timestamp": "2026-12-16T14:59:28Z"}]
+    assert plots.run_labels(docs) == ["CPU, 2026-12-14", "NVIDIA H200",
+                                      "CPU, 2 cores, 2026-12-16"]
+    assert plots.run_labels(docs[1:]) == ["NVIDIA H200", "CPU, 2 cores"]

@@ -33,6 +33,18 @@ def _write_run(directory, evals, summary=True):
             "compile_seconds": 12.5}))
 
 
+def test_from_run_keeps_the_start_up_when_the_summary_has_it(tmp_path):
+    evals = [(30.0, 1000, _f32(0.5)), (60.0, 2000, _f32(0.9))]
+    _write_run(tmp_path / "old", evals)
+    _write_run(tmp_path / "new", evals)
+    summary = tmp_path / "new" / "summary.json"
+    summary.write_text(json.dumps({**json.loads(summary.read_text()), "setup_seconds": 1.5,
+                                   "first_iteration_seconds": 6.25}))
+    old, new = (time_to_success.from_run(n, tmp_path / n) for n in ("old", "new"))
+    assert "setup_s" not in old and "first_iteration_s" not in old
+    assert (new["setup_s"], new["first_iteration_s"], new["compile_s"]) == (1.5, 6.25, 12.5)
+
+
 def test_from_run_reads_the_curve_and_crossings(tmp_path):
     evals = [(30.0, 1000, _f32(0.5)), (60.0, 2000, _f32(0.9)), (90.0, 3000, _f32(0.99))]
     _write_run(tmp_path / "run", evals)

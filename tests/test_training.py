@@ -272,6 +272,12 @@ def test_cli_smoke_run_writes_the_run_directory(cli_run):
     assert [r["env_steps"] for r in rows if r["eval_success_rate"] != ""] == ["128", "256"]
     summary = json.loads((run_dir / "summary.json").read_text())
     assert summary["env_steps"] == 256 and summary["num_eval_targets"] == 4
+    # The start-up's parts lie inside the wall time, apart from one another: set-up, then
+    # compilation, then the first iteration's call (logged as it ends).
+    parts = [summary[k] for k in ("setup_seconds", "compile_seconds", "first_iteration_seconds")]
+    assert all(p > 0 for p in parts) and sum(parts) < summary["wall_seconds"], summary
+    assert re.search(r"first iteration \d+\.\d\d s \(set-up before compiling \d+\.\d s\)",
+                     proc.stdout + proc.stderr)
     last = proc.stdout.strip().splitlines()[-1]
     checkpoint = run_dir.resolve() / "checkpoints" / "256"
     assert re.fullmatch(rf"done: 256 env steps .* held-out success \d+\.\d% on 4 targets "

@@ -44,6 +44,11 @@ class TrainResult:
     compile_seconds: float  # until the iteration is compiled and the initial state built
     limit_violations: int
     limit_stops: int
+    # Start-up outside compile_seconds, both inside wall_seconds: tracing the initial state's
+    # shapes, opening the checkpoint folder and metrics log (before compiling); the first
+    # iteration's call (its first execution on the device, metrics fetched).
+    setup_seconds: float = 0.0
+    first_iteration_seconds: float = 0.0
 
 
 def policy_tree(state: TrainState) -> dict:
@@ -124,6 +129,7 @@ def train(cfg: RunConfig, log=print) -> TrainResult:
         result = _loop(cfg, state, iteration, evaluator_future, checkpointer, metrics_log,
                        run_dir, t_start, t0, log)
     result.compile_seconds = compile_seconds
+    result.setup_seconds = t0 - t_start
     (run_dir / "summary.json").write_text(json.dumps(
         {k: str(v) if isinstance(v, Path) else v for k, v in dataclasses.asdict(result).items()},
         indent=2))
@@ -150,10 +156,16 @@ def _loop(cfg, state, iteration, evaluator_future, checkpointer, metrics_log, ru
     t_window = time.time()
     prev_updates = int(state.learner.updates)
     stopped_early = False
+    first_iteration_s = 0.0
     try:
         while done_iters < total_iters:
+            t_iter = time.time()
             state, metrics = iteration(state)
             metrics = jax.device_get(metrics)
+            if not first_iteration_s:
+                first_iteration_s = time.time() - t_iter
+                log(f"first iteration {first_iteration_s:.2f} s (set-up before compiling "
+                    f"{t0 - t_start:.1f} s)")
             done_iters += 1
             if not bool(metrics["finite"]):
                 raise TrainingDiverged(
@@ -206,7 +218,7 @@ def _loop(cfg, state, iteration, evaluator_future, checkpointer, metrics_log, ru
         eval_success_rate=float(last_eval["success_rate"]),
         num_eval_targets=tc.num_eval_targets, wall_seconds=time.time() - t_start,
         compile_seconds=0.0, limit_violations=totals["limit_violations"],
-        limit_stops=totals["limit_stops"])
+        limit_stops=totals["limit_stops"], first_iteration_seconds=first_iteration_s)
     return result
 
 
