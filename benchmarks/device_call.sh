@@ -2,12 +2,17 @@
 # The GPU call (device tool). Session 7 ran `PPO_MINUTES=2.5 ... ddpg ppo`, then `train_sps`
 # and, by hand, what is now `DDPG_SEED=1 ... ddpg`, on an H200 (results/time_to_success_h200_s7.json,
 # peers_h200_ppo.json, train_sps_h200.json); `compile_time`, `sac` and any H100 run are still
-# to do. Session 8 got no call back (two machines taken back mid-call, the rest never started);
-# its planned call, in order of value (~530 s):
-#   bash benchmarks/device_call.sh ddpg sac; DDPG_FLAGS="--batch-size 8192 \
-#     --updates-per-step 2" DDPG_NAME=b8192_u2 bash benchmarks/device_call.sh ddpg
-# (the variant halves the updates at the same samples per transition: updates are half the
-# iteration), then `compile_time` on the warm machine.
+# to do. Session 8 got no call back (two machines taken back mid-call, the rest never started).
+# Next call, in order of value (~520 s; then `sac`, `compile_time` on the warm machine):
+#   bash benchmarks/device_call.sh ddpg
+#   XLA_PYTHON_CLIENT_PREALLOCATE=true DDPG_NAME=prealloc bash benchmarks/device_call.sh ddpg
+#   DDPG_FLAGS="--batch-size 8192 --updates-per-step 2" DDPG_NAME=b8192_u2 \
+#     bash benchmarks/device_call.sh ddpg
+# The first run in a GPU process has paid 5.8-8.2 s outside compile_seconds, later runs in the
+# same process 0.5-0.7 s (sessions 4 and 7); summary.json now splits it (setup_seconds,
+# first_iteration_seconds), and `prealloc` tries JAX's default memory mode, which a user gets.
+# b8192_u2 halves the updates at the same samples per transition (updates are half the
+# iteration).
 # Run from the repo root on the lent machine with carry [".whl"]
 # (../shared/tools/device-wheels.sh), naming the steps to run in order:
 #   bash benchmarks/device_call.sh ddpg ppo sac train_sps compile_time
