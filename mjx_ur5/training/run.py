@@ -44,9 +44,10 @@ class TrainResult:
     compile_seconds: float  # until the iteration is compiled and the initial state built
     limit_violations: int
     limit_stops: int
-    # Start-up outside compile_seconds, both inside wall_seconds: tracing the initial state's
-    # shapes, opening the checkpoint folder and metrics log (before compiling); the first
-    # iteration's call (its first execution on the device, metrics fetched).
+    # Start-up outside compile_seconds, both inside wall_seconds: before compiling, tracing
+    # the initial state's shapes, opening the checkpoint folder and metrics log (a resumed
+    # run: restoring its state); after it, the first iteration's call (its first execution on
+    # the device, metrics fetched).
     setup_seconds: float = 0.0
     first_iteration_seconds: float = 0.0
 
@@ -156,13 +157,13 @@ def _loop(cfg, state, iteration, evaluator_future, checkpointer, metrics_log, ru
     t_window = time.time()
     prev_updates = int(state.learner.updates)
     stopped_early = False
-    first_iteration_s = 0.0
+    first_iteration_s = None  # seconds of this run's first iteration call, once made
     try:
         while done_iters < total_iters:
             t_iter = time.time()
             state, metrics = iteration(state)
             metrics = jax.device_get(metrics)
-            if not first_iteration_s:
+            if first_iteration_s is None:
                 first_iteration_s = time.time() - t_iter
                 log(f"first iteration {first_iteration_s:.2f} s (set-up before compiling "
                     f"{t0 - t_start:.1f} s)")
@@ -218,7 +219,7 @@ def _loop(cfg, state, iteration, evaluator_future, checkpointer, metrics_log, ru
         eval_success_rate=float(last_eval["success_rate"]),
         num_eval_targets=tc.num_eval_targets, wall_seconds=time.time() - t_start,
         compile_seconds=0.0, limit_violations=totals["limit_violations"],
-        limit_stops=totals["limit_stops"], first_iteration_seconds=first_iteration_s)
+        limit_stops=totals["limit_stops"], first_iteration_seconds=first_iteration_s or 0.0)
     return result
 
 
