@@ -41,7 +41,8 @@ from mjx_ur5.training.records import METRICS_CSV, read_metrics  # noqa: E402
 from mjx_ur5.training.run import train  # noqa: E402
 
 THRESHOLDS = (0.9, 0.95, 0.99)
-# The start-up outside compile_s, as summary.json names it (runs before session 8 lack them).
+# The start-up outside compile_s, as TrainResult and summary.json name it (runs before
+# session 8 lack them).
 STARTUP_FIELDS = {"setup_s": "setup_seconds", "first_iteration_s": "first_iteration_seconds"}
 
 
@@ -52,8 +53,7 @@ def run_trainer(name: str, flags: list[str], minutes: float, root: Path) -> dict
                               str(root / name), "--no-progress"])
     result = train(config_from_args(args, backend), log=lambda msg: print(f"[{name}] {msg}"))
     return {"trainer": name, "flags": flags, "compile_s": result.compile_seconds,
-            "setup_s": result.setup_seconds,
-            "first_iteration_s": result.first_iteration_seconds,
+            **{ours: getattr(result, theirs) for ours, theirs in STARTUP_FIELDS.items()},
             "wall_s": result.wall_seconds, "env_steps": result.env_steps,
             "final_success_rate": result.eval_success_rate,
             "num_eval_targets": result.num_eval_targets,

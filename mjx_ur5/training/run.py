@@ -130,7 +130,6 @@ def train(cfg: RunConfig, log=print) -> TrainResult:
         result = _loop(cfg, state, iteration, evaluator_future, checkpointer, metrics_log,
                        run_dir, t_start, t0, log)
     result.compile_seconds = compile_seconds
-    result.setup_seconds = t0 - t_start
     (run_dir / "summary.json").write_text(json.dumps(
         {k: str(v) if isinstance(v, Path) else v for k, v in dataclasses.asdict(result).items()},
         indent=2))
@@ -157,16 +156,16 @@ def _loop(cfg, state, iteration, evaluator_future, checkpointer, metrics_log, ru
     t_window = time.time()
     prev_updates = int(state.learner.updates)
     stopped_early = False
-    first_iteration_s = None  # seconds of this run's first iteration call, once made
+    setup_s, first_iteration_s = t0 - t_start, None
+    t_loop = time.time()
     try:
         while done_iters < total_iters:
-            t_iter = time.time()
             state, metrics = iteration(state)
             metrics = jax.device_get(metrics)
             if first_iteration_s is None:
-                first_iteration_s = time.time() - t_iter
+                first_iteration_s = time.time() - t_loop
                 log(f"first iteration {first_iteration_s:.2f} s (set-up before compiling "
-                    f"{t0 - t_start:.1f} s)")
+                    f"{setup_s:.1f} s)")
             done_iters += 1
             if not bool(metrics["finite"]):
                 raise TrainingDiverged(
@@ -219,7 +218,8 @@ def _loop(cfg, state, iteration, evaluator_future, checkpointer, metrics_log, ru
         eval_success_rate=float(last_eval["success_rate"]),
         num_eval_targets=tc.num_eval_targets, wall_seconds=time.time() - t_start,
         compile_seconds=0.0, limit_violations=totals["limit_violations"],
-        limit_stops=totals["limit_stops"], first_iteration_seconds=first_iteration_s or 0.0)
+        limit_stops=totals["limit_stops"], setup_seconds=setup_s,
+        first_iteration_seconds=first_iteration_s or 0.0)
     return result
 
 
