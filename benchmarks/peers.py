@@ -190,6 +190,10 @@ def sac_settings(num_envs: int, seed: int = 0, batch_size: int = 256,
     """Brax-style SAC: ``grad_updates_per_step`` updates of ``batch_size`` per actor step of
     num_envs transitions (defaults: the CPU run's 8 of 256). ``max_replay_size`` None is
     Brax's default (the whole run); on a GPU give our trainer's buffer size."""
+    for flag, value in (("--sac-batch-size", batch_size),
+                        ("--sac-updates-per-step", grad_updates_per_step)):
+        if value < 1:
+            raise ValueError(f"{flag} must be >= 1, got {value}")
     s = dict(num_envs=num_envs, episode_length=200, batch_size=batch_size,
              grad_updates_per_step=grad_updates_per_step, learning_rate=3e-4, discounting=0.97,
              tau=0.005, reward_scaling=10.0, min_replay_size=max(4096, batch_size),
@@ -336,24 +340,18 @@ def main(argv: list[str]) -> None:
     p.add_argument("--sac-replay-size", type=int, default=None,
                    help="SAC's replay capacity (default Brax's: the whole run)")
     args = p.parse_args(argv)
-    for flag in ("sac_batch_size", "sac_updates_per_step"):
-        if getattr(args, flag) < 1:
-            p.error(f"--{flag.replace('_', '-')} must be >= 1, got {getattr(args, flag)}")
+    own_flags = {"sac": dict(batch_size=args.sac_batch_size,
+                             grad_updates_per_step=args.sac_updates_per_step,
+                             max_replay_size=args.sac_replay_size)}
+    try:  # every trainer's settings before any trains: a bad flag costs no run
+        settings = [(algo, SETTINGS[algo](args.num_envs or DEFAULT_NUM_ENVS[algo], args.seed,
+                                          **own_flags.get(algo, {}))) for algo in args.algos]
+    except ValueError as e:
+        p.error(str(e))
     _brax_compat.install()
     env = make_env()
     keys = target_set_keys(args.eval_seed, args.eval_targets)
-    results = []
-    for algo in args.algos:
-        num_envs = args.num_envs or DEFAULT_NUM_ENVS[algo]
-        if algo == "sac":
-            try:
-                settings = sac_settings(num_envs, args.seed, args.sac_batch_size,
-                                        args.sac_updates_per_step, args.sac_replay_size)
-            except ValueError as e:
-                p.error(str(e))
-        else:
-            settings = SETTINGS[algo](num_envs, args.seed)
-        results.append(run_algo(algo, env, keys, settings, args.minutes, args.evals))
+    results = [run_algo(algo, env, keys, s, args.minutes, args.evals) for algo, s in settings]
     document = {"benchmark": "peers", "schema_version": 1,
                 "timestamp": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
                 "device": device_info(),
