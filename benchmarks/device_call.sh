@@ -8,17 +8,15 @@
 #   XLA_PYTHON_CLIENT_PREALLOCATE=true DDPG_NAME=prealloc bash benchmarks/device_call.sh ddpg
 #   DDPG_FLAGS="--batch-size 8192 --updates-per-step 2" DDPG_NAME=b8192_u2 \
 #     bash benchmarks/device_call.sh ddpg
-# The first run in a GPU process has paid 5.8-8.2 s outside compile_seconds, later runs in the
-# same process 0.5-0.7 s (sessions 4 and 7); summary.json now splits it (setup_seconds,
-# first_iteration_seconds), and `prealloc` tries JAX's default memory mode, which a user gets.
-# b8192_u2 halves the updates at the same samples per transition (updates are half the
-# iteration).
+# Why these (README, "Where we stand against the goals"): the first run's start-up outside
+# compile_seconds, now split in its summary.json; `prealloc` is JAX's default memory mode, which
+# a user gets; b8192_u2 halves the updates at the same samples per transition.
 # Run from the repo root on the lent machine with carry [".whl"]
 # (../shared/tools/device-wheels.sh), naming the steps to run in order:
 #   bash benchmarks/device_call.sh ddpg ppo sac train_sps compile_time
 # Steps (seconds on one GPU, start-up included; pick what fits the device time left):
 #   ddpg          ~130  our GPU preset, DDPG, 1.25 min, 1,000 held-out targets: issue 3's
-#                       60-s mark (the run's metrics come back as runs_csv.tgz); $DDPG_SEED
+#                       60-s mark (tts_NAME.json; its metrics as runs_NAME.tgz); $DDPG_SEED
 #                       (default 0) picks the seed, the trainer is then named ddpg_seedN;
 #                       $DDPG_FLAGS (train.py flags) with $DDPG_NAME (a suffix) tries a variant
 #   ppo           ~330  Brax PPO on our env, 4,096 envs, the same 1,000 targets, $PPO_MINUTES
@@ -48,7 +46,7 @@ for step in "$@"; do
       name="ddpg${DDPG_SEED:+_seed$DDPG_SEED}${DDPG_NAME:+_$DDPG_NAME}"
       rm -rf /tmp/runs
       timeout 135 python3 benchmarks/time_to_success.py --json "$out/tts_$name.json" \
-        --minutes 1.25 --keep-runs /tmp/runs --note "device_call.sh ddpg: the GPU preset" \
+        --minutes 1.25 --keep-runs /tmp/runs --note "device_call.sh ddpg: the GPU preset${DDPG_FLAGS:+ with $DDPG_FLAGS}" \
         --trainer "$name" -- --algo ddpg --seed "${DDPG_SEED:-0}" ${DDPG_FLAGS:-} \
         2>&1 | quiet | grep --line-buffered -v "\] eval\b\|^\[.*\] [0-9]"
       (cd /tmp/runs && tar czf "$out/runs_$name.tgz" */metrics.csv */summary.json */config.json);;
