@@ -2,7 +2,8 @@
 # The GPU call (device tool). Session 7 ran `PPO_MINUTES=2.5 ... ddpg ppo`, then `train_sps`
 # and, by hand, what is now `DDPG_SEED=1 ... ddpg`, on an H200 (results/time_to_success_h200_s7.json,
 # peers_h200_ppo.json, train_sps_h200.json); `compile_time`, `sac` and any H100 run are still
-# to do. Session 8 got no call back (two machines taken back mid-call, the rest never started).
+# to do. Session 8 got no call back (two machines taken back mid-call, the rest never started);
+# session 9 had 181 s of device time left, too little to start a machine.
 # Next call, in order of value (~520 s; then `sac`, `compile_time` on the warm machine):
 #   bash benchmarks/device_call.sh ddpg
 #   XLA_PYTHON_CLIENT_PREALLOCATE=true DDPG_NAME=prealloc bash benchmarks/device_call.sh ddpg
