@@ -41,13 +41,14 @@ class TrainResult:
     eval_success_rate: float
     num_eval_targets: int
     wall_seconds: float     # from before compilation to the end
-    compile_seconds: float  # until the iteration is compiled and the initial state built
+    # Until the iteration is compiled, the initial state built and the metrics log open.
+    compile_seconds: float
     limit_violations: int
     limit_stops: int
     # Start-up outside compile_seconds, both inside wall_seconds: before compiling, tracing
-    # the initial state's shapes, opening the checkpoint folder and metrics log (a resumed
-    # run: restoring its state); after it, the first iteration's call (its first execution on
-    # the device, metrics fetched).
+    # the initial state's shapes and opening the checkpoint folder (a resumed run: restoring
+    # its state); after it, the first iteration's call (its first execution on the device,
+    # metrics fetched).
     setup_seconds: float = 0.0
     first_iteration_seconds: float = 0.0
 
@@ -105,21 +106,22 @@ def train(cfg: RunConfig, log=print) -> TrainResult:
     if tc.resume:
         state, resume_step = checkpointer.restore_state(state_shape)
         log(f"resumed {run_dir} at {resume_step:,} env steps")
-    metrics_log = MetricsLog(run_dir, resume_step)
     iteration = make_iteration(env, cfg)
-    evaluate = make_evaluator(env, cfg)
 
     t0 = time.time()
-    # The evaluator and the initial state's program compile in worker threads while the
-    # iteration compiles (XLA compiles outside the GIL); the first evaluation waits for its
-    # program, the first iteration for the state.
-    with concurrent.futures.ThreadPoolExecutor(max_workers=2) as pool:
-        evaluator_future = pool.submit(
-            lambda: evaluate.lower(state_shape.policy, state_shape.normalizer).compile())
+    # Worker threads build the evaluator (its held-out keys, then its program), the initial
+    # state and the metrics log (the TensorBoard writer's first import: 0.6-0.9 s on the
+    # 2-core CPU) while the iteration compiles, which XLA does outside the GIL. The first
+    # evaluation waits for its program, the first iteration for the state and the log.
+    with concurrent.futures.ThreadPoolExecutor(max_workers=3) as pool:
+        evaluator_future = pool.submit(lambda: make_evaluator(env, cfg).lower(
+            state_shape.policy, state_shape.normalizer).compile())
         state_future = pool.submit(build_state) if state is None else None
+        metrics_future = pool.submit(MetricsLog, run_dir, resume_step)
         iteration = iteration.lower(state_shape).compile()
         if state_future is not None:
             state = state_future.result()
+        metrics_log = metrics_future.result()
         compile_seconds = time.time() - t0
         log(f"compiled the training iteration in {compile_seconds:.1f} s, the initial state "
             f"beside it ({jax.default_backend()}, {tc.num_envs} envs, {tc.steps_per_iteration} "
