@@ -130,8 +130,7 @@ def train(cfg: RunConfig, log=print) -> TrainResult:
             log(f"saving a moving average of the actor ({tc.policy_average:g} per iteration: "
                 f"about the last {tc.policy_average_horizon:,.0f} env steps)")
         result = _loop(cfg, state, iteration, evaluator_future, checkpointer, metrics_log,
-                       run_dir, t_start, t0, log)
-    result.compile_seconds = compile_seconds
+                       run_dir, t_start, t0, compile_seconds, log)
     (run_dir / "summary.json").write_text(json.dumps(
         {k: str(v) if isinstance(v, Path) else v for k, v in dataclasses.asdict(result).items()},
         indent=2))
@@ -139,7 +138,7 @@ def train(cfg: RunConfig, log=print) -> TrainResult:
 
 
 def _loop(cfg, state, iteration, evaluator_future, checkpointer, metrics_log, run_dir,
-          t_start, t0, log) -> TrainResult:
+          t_start, t0, compile_seconds, log) -> TrainResult:
     tc = cfg.train
     evaluate_c = None
 
@@ -156,7 +155,7 @@ def _loop(cfg, state, iteration, evaluator_future, checkpointer, metrics_log, ru
     last_eval = {"success_rate": math.nan, "final_distance": math.nan}
     totals = {"limit_violations": 0, "limit_stops": 0}
     t_window = time.time()
-    prev_updates = int(state.learner.updates)
+    prev_updates = int(state.learner.updates)  # a fresh run: waits for the init program
     stopped_early = False
     setup_s, first_iteration_s = t0 - t_start, None
     t_loop = time.time()
@@ -219,7 +218,7 @@ def _loop(cfg, state, iteration, evaluator_future, checkpointer, metrics_log, ru
         run_dir=run_dir, checkpoint=checkpointer.directory / str(step), env_steps=step,
         eval_success_rate=float(last_eval["success_rate"]),
         num_eval_targets=tc.num_eval_targets, wall_seconds=time.time() - t_start,
-        compile_seconds=0.0, limit_violations=totals["limit_violations"],
+        compile_seconds=compile_seconds, limit_violations=totals["limit_violations"],
         limit_stops=totals["limit_stops"], setup_seconds=setup_s,
         first_iteration_seconds=first_iteration_s or 0.0)
     return result
