@@ -107,9 +107,9 @@ def test_free_space_queries_solve_and_pass_dense_recheck(checker):
 @pytest.mark.parametrize("name", ["RRTstar", "BITstar", "PRM", "PRMstar", "KPIECE1"])
 def test_other_planners_can_be_selected(checker, name):
     start, goals = _target_queries(checker, 1, seed=3)[0]
-    # Each stops at its first exact solution; the limit is only a ceiling. KPIECE1 needs up
-    # to 0.6 s on this query on a normal 2-core host (60 tries) and missed 0.3 s on a slow
-    # CI host, so the ceiling is far above any planner's tail.
+    # Each stops at its first exact solution; the limit is only a ceiling. KPIECE1 took up
+    # to 0.62 s on this query over 60 tries on the project's 2-core host (on a slow day) and
+    # missed a 0.3-s limit on CI, so the ceiling sits far above any planner's tail.
     result = plan(checker, start, goals, PlannerConfig(planner=name, time_limit=10.0,
                                                         first_solution=True))
     assert result.exact, result.status
