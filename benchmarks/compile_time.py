@@ -3,8 +3,8 @@
     python benchmarks/compile_time.py --json PATH [--xla-flags=default \
         --xla-flags=--xla_gpu_autotune_level=0 ...] [--iterations 10] [-- train.py flags]
 
-On a GPU most of a one-minute training run can be start-up: session 3's H100 host compiled the
-iteration in 42-58 s. This script splits start-up into its phases and measures each apart, in
+On a GPU most of a one-minute training run can be start-up (docs/results.md, "Start-up and
+compilation"). This script splits start-up into its phases and measures each apart, in
 a fresh process per XLA flag set (``XLA_FLAGS`` is read once, when the backend starts), so the
 sets are compared side by side in one run:
 

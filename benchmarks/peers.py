@@ -12,7 +12,7 @@ included). Three things are done around Brax, all here and none in mjx_ur5:
 
 - ``_brax_compat.install()``: jax 0.10 lacks ``jax.device_put_replicated`` (google/brax#671).
 - ``wrap_env_fn=BraxAutoReset``: Brax's default wrapping would add its ``AutoResetWrapper``,
-  which restores each env's first state, so targets would never change (FIELD-NOTES). The
+  which restores each env's first state, so targets would never change. The
   adapter batches the env, resets each ended env to a fresh start and target
   (``mjx_ur5.env.AutoResetVmap``), keeps our env's own 200-step time limit and its
   ``truncation`` flag (which Brax's PPO and SAC use to bootstrap / mask), and keeps the

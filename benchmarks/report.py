@@ -1,18 +1,18 @@
 """Markdown tables from benchmark results JSON files.
 
     python benchmarks/report.py benchmarks/results/env_sps_cpu.json [more.json ...]
-    python benchmarks/report.py --readme benchmarks/README.md
+    python benchmarks/report.py --readme docs/benchmarks.md
 
 Each results file names its benchmark (``"benchmark": "env_sps"``, or ``"kind": "ompl_sweep"``
 in the OMPL sweep's report); ``RENDERERS`` maps that name to a function ``document ->
 markdown``: env_sps, env_overhead, train_sps, time_to_success, peers and ompl_sweep. A new
 benchmark adds its renderer there. Renderers leave out what an older file does not record. With
-``--readme``, every block of the README between
+``--readme``, every block of a markdown file between
 
-    <!-- report: results/NAME.json -->
+    <!-- report: ../benchmarks/results/NAME.json -->
     <!-- /report -->
 
-(the path relative to the README) is replaced by that file's tables, so the README's numbers
+(the path relative to that file) is replaced by that file's tables, so the page's numbers
 are always the JSON's.
 """
 

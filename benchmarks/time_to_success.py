@@ -41,8 +41,8 @@ from mjx_ur5.training.records import METRICS_CSV, read_metrics  # noqa: E402
 from mjx_ur5.training.run import train  # noqa: E402
 
 THRESHOLDS = (0.9, 0.95, 0.99)
-# The start-up outside compile_s, as TrainResult and summary.json name it (runs before
-# session 8 lack them).
+# The start-up outside compile_s, as TrainResult and summary.json name it (runs from before
+# 2026-12-16 lack them).
 STARTUP_FIELDS = {"setup_s": "setup_seconds", "first_iteration_s": "first_iteration_seconds"}
 
 

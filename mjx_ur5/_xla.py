@@ -5,8 +5,8 @@ from __future__ import annotations
 import os
 from importlib import metadata
 
-# MJX on XLA's CPU backend is ~100x slower with the new fusion emitters (measured with jaxlib
-# 0.9-0.10 in ../shared/FIELD-NOTES.md; upstream jax-ml/jax #26145). The flag only touches the
+# MJX on XLA's CPU backend is about 100x slower with the new fusion emitters (jaxlib 0.9-0.10;
+# upstream jax-ml/jax #26145; docs/results.md, "Environment throughput"). The flag only touches the
 # CPU backend, but jaxlib 0.11 no longer knows it and aborts on unknown XLA flags, so it is set
 # only for the jaxlib releases that accept it.
 CPU_FAST_FLAG = "--xla_cpu_use_fusion_emitters=false"
@@ -37,10 +37,10 @@ def configure_xla(version: tuple[int, int] | None = None) -> bool:
 
 
 # Persistent XLA compilation cache for train.py and eval.py. Compiling the training iteration
-# is most of a short run's wall-clock (2-core CPU: 22.5 s cold, 7.2 s with a warm cache for a
-# tiny train.py run; what is left is tracing); a second run with the same shapes and settings
-# loads the compiled executables from here instead. JAX keys each entry by the program, the
-# compile options, the device and the jax/jaxlib versions, so a stale entry is never used.
+# is most of a short run's wall-clock; a second run with the same shapes and settings loads
+# the compiled executables from here instead (what is left is tracing). JAX keys each entry
+# by the program, the compile options, the device and the jax/jaxlib versions, so a stale
+# entry is never used.
 CACHE_ENV = "MJX_UR5_COMPILE_CACHE"
 
 

@@ -15,7 +15,8 @@ from mjx_ur5.env.config import SCENE_DIR
 
 HOME = np.array([0.0, -np.pi / 2, np.pi / 2, -np.pi / 2, -np.pi / 2, 0.0])
 # UR's published joint torque limits (Nm) and link masses (kg; the forearm is 2.275 in the DH
-# table, 2.33 on UR's page); see ../../shared/FIELD-NOTES.md.
+# table, 2.33 on Universal Robots' "DH parameters for calculations of kinematics and
+# dynamics" page).
 TORQUE_LIMITS = (150.0, 150.0, 150.0, 28.0, 28.0, 28.0)
 LINK_MASSES = {"shoulder_link": 3.7, "upper_arm_link": 8.393, "forearm_link": 2.33,
                "wrist_1_link": 1.219, "wrist_2_link": 1.219, "wrist_3_link": 0.1879}

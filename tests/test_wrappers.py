@@ -1,7 +1,7 @@
 """AutoResetVmap: batched shapes, no retracing, and what happens when episodes end.
 
 Brax's stock auto-reset restores each env's first state, so a reach env would keep its first
-target forever (FIELD-NOTES); these tests pin down that every reset is a fresh one.
+target forever; these tests pin down that every reset is a fresh one.
 """
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""The process-level XLA flag that keeps MJX fast on the CPU (FIELD-NOTES, "JAX / MJX")."""
+"""The process-level XLA flag that keeps MJX fast on the CPU (upstream jax-ml/jax #26145)."""
 
 from __future__ import annotations
 
@@ -23,7 +23,7 @@ def test_flag_is_the_fusion_emitter_switch():
     assert CPU_FAST_FLAG == "--xla_cpu_use_fusion_emitters=false"
 
 
-@pytest.mark.parametrize("version", [(0, 7), (0, 10)])  # slow without the flag (FIELD-NOTES)
+@pytest.mark.parametrize("version", [(0, 7), (0, 10)])  # slow without the flag
 def test_sets_the_flag_when_xla_flags_is_unset(monkeypatch, version):
     monkeypatch.delenv("XLA_FLAGS", raising=False)
     assert configure_xla(version) is True

@@ -68,7 +68,7 @@ def goal_configurations(checker: CollisionChecker, target: np.ndarray, start_q: 
     counts = {"ik": len(raw), "in_bounds": len(in_bounds), "valid": len(valid)}
     # Nearest first, as an IK seeded with the start returns them. RRTConnect roots its goal
     # tree at the first goal and adds the others only as that tree grows, so a first goal in
-    # an isolated pocket (e.g. shoulder lift wrapped past -pi) cost up to 1 s (measured).
+    # an isolated pocket (e.g. shoulder lift wrapped past -pi) can use up the time limit.
     order = np.argsort(_largest_move(valid, start_q), kind="stable")
     return valid[order], counts
 

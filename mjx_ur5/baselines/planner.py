@@ -5,7 +5,7 @@ target pose), and ``PlannerConfig``. The planner may finish at any goal (``GoalS
 MoveIt's pose goals do through IK sampling). Only an exact solution counts: OMPL returns an
 approximate path (``bool(status)`` True) when it runs out of time, and that is a failure here.
 
-Pitfalls of the nanobind bindings that this module works around (FIELD-NOTES, measured):
+Pitfalls of OMPL 2.0.1's nanobind bindings that this module works around:
 the validity callback must return a Python ``bool``; the default edge-checking resolution
 (1% of the space's extent, ~0.3 rad) lets colliding edges through, so the resolution is set
 in radians; out-of-bounds states are not rejected by OMPL, so goals are filtered by the caller.
@@ -29,13 +29,13 @@ PLANNER_NAMES = ("RRTConnect", "RRT", "RRTstar", "InformedRRTstar", "SORRTstar",
                  "BITstar", "FMT", "BFMT", "PRM", "PRMstar", "KPIECE1", "BKPIECE1", "LBKPIECE1")
 PLANNERS = {name: getattr(og, name) for name in PLANNER_NAMES if hasattr(og, name)}
 # PRM and PRMstar add goal states from a helper thread while the main thread grows the roadmap
-# under a mutex; with a Python validity callback that deadlocks on the GIL (measured: PRM with
-# a GoalStates of 16 states hangs). They add every *start* state on the main thread, though, so for
+# under a mutex; with a Python validity callback that deadlocks on the GIL (PRM with a
+# GoalStates of 16 states hangs). They add every *start* state on the main thread, though, so for
 # them the query is posed in reverse (IK solutions as starts, the start as the one goal) and
 # the path is turned round afterwards.
 REVERSED_QUERY_PLANNERS = ("PRM", "PRMstar")
 SIMPLIFY_ROUNDS = 5
-# Planners of the 2.0.1 wheel that misbehave here (measured), for the command line to warn of.
+# Planners of the 2.0.1 wheel that misbehave here, for the command line to warn of.
 PLANNER_WARNINGS = {
     "AORRTC": "AORRTC returns a zero-length path with status 'Invalid goal' in this OMPL wheel, "
               "even on an empty 2-D problem; every query counts as a planning failure",
@@ -55,7 +55,7 @@ class PlannerConfig:
     time_limit: float = 1.0
     """Wall-clock budget of ``solve``; optimising planners (RRTstar, BITstar, PRMstar, ...) use
     all of it unless ``first_solution`` is set. SORRTstar does not honour it when optimising
-    (measured: 70-80 s for a 0.3-0.5 s limit)."""
+    (``PLANNER_WARNINGS``)."""
     joint_low: tuple[float, ...] = (-PAPER_JOINT_BOUND,) * 6
     """Lower joint bounds of the planning space (the paper's -2 pi)."""
     joint_high: tuple[float, ...] = (PAPER_JOINT_BOUND,) * 6
@@ -100,7 +100,7 @@ class PlanResult:
 
 def make_state(space: ob.RealVectorStateSpace, q: np.ndarray):
     """A state of ``space`` holding ``q`` (6,), set element-wise: ``space.copyFromReals``
-    segfaults in these bindings (FIELD-NOTES)."""
+    segfaults in these bindings."""
     state = space.allocState()
     for i, value in enumerate(q):
         state[i] = float(value)
@@ -117,9 +117,9 @@ def simplify_path(si: ob.SpaceInformation, path: og.PathGeometric) -> None:
     """Shorten ``path`` in place: OMPL's reduceVertices, partialShortcutPath and
     collapseCloseVertices, repeated until nothing changes (at most SIMPLIFY_ROUNDS).
 
-    Not ``SimpleSetup.simplifySolution()`` (simplifyMax): on the same 80 raw RRTConnect paths
-    of held-out episodes it ended 35% longer in joint space (2.34 vs 1.74 rad; its goal
-    switching moved the end to farther IK solutions) and took 25x longer (18 vs 0.7 ms).
+    Not ``SimpleSetup.simplifySolution()`` (simplifyMax): its goal switching can move the
+    path's end to a farther IK solution, which lengthens the path in joint space, and it does
+    much more work per path.
     Every shortcut is checked with the space's motion validator, so the result stays valid.
     """
     simplifier = og.PathSimplifier(si)

@@ -16,7 +16,7 @@ class EnvConfig:
     """Constants of the UR5 reach task (Liu et al. 2021, sections 2.1-2.2).
 
     The paper gives the structure of the reward but no constants; the defaults below are ours
-    and are documented in the README. Lengths in metres, angles in radians, times in seconds.
+    (why each: docs/task.md). Lengths in metres, angles in radians, times in seconds.
     """
 
     scene: str = "reach.xml"
@@ -29,8 +29,8 @@ class EnvConfig:
     speed up learning: the pan spans 3 pi (the UR5 allows +-2 pi), so no target needs a pan
     near either end; the lift stops at -2.3 rad, which leaves every workspace target exactly
     one tool-down IK solution per pan turn, at least 0.22 rad inside every range (tested), and
-    rules out leaning the upper arm over towards targets on the far side of the base, a branch
-    that trapped the learner at the lift's end (README, "Task")."""
+    rules out leaning the upper arm over towards targets on the far side of the base
+    (docs/task.md, "Allowable ranges")."""
     allowable_high: tuple[float, ...] = (1.5 * math.pi, 0.0, 2.8, math.pi / 2)
     """Upper end of each actuated joint's allowable range."""
     held_joints: tuple[str, ...] = ("wrist_2", "wrist_3")

@@ -55,8 +55,8 @@ def load_model(cfg: EnvConfig) -> mujoco.MjModel:
     model.opt.timestep = cfg.control_dt / cfg.physics_substeps
     # The model has no joint limits or equalities, so disabling the constraint pipeline
     # changes nothing but MJX's cost; joint damping (~1 N m s/rad against 0.1 kg m^2 of
-    # armature) is integrated explicitly, stable by a factor of 100 at 2 ms. Measured on the
-    # 2-core CPU at 1,024 envs: compile 7.8 -> 5.6 s, physics +10%.
+    # armature) is integrated explicitly, stable by a factor of 100 at 2 ms, and the env step
+    # compiles without the constraint solver.
     disable = mujoco.mjtDisableBit
     model.opt.disableflags |= disable.mjDSBL_CONTACT | disable.mjDSBL_CONSTRAINT | \
         disable.mjDSBL_EULERDAMP
@@ -224,8 +224,8 @@ class UR5Reach(Env):
         date; the other derived fields of ``data`` (body poses, other sites) stay those of the
         last physics substep (of ``mjx.make_data`` after a reset), which every ``mjx.step``
         recomputes before it uses them. Call ``mjx.kinematics`` for a fully consistent Data.
-        Measured on the 2-core CPU (paired runs against mjx.kinematics): the CPU preset's
-        training iteration compiles in 6.6-6.7 s instead of 11.5-11.9 s, at the same speed.
+        The DH chain computes only the three sites the task reads; ``mjx.kinematics`` computes
+        every body.
         """
         if not self.dh_sites:
             return mjx.kinematics(self.mjx_model, data)

@@ -1,7 +1,8 @@
 """Batching and automatic reset for the reach environment, explicit about what resets do.
 
 Brax's stock ``AutoResetWrapper`` restores each env's *first* state, so a reach env would keep
-its first target forever (FIELD-NOTES). ``AutoResetVmap`` instead draws a fresh start and target
+its first target forever (it keeps ``info['first_pipeline_state']`` from ``reset`` and puts it
+back). ``AutoResetVmap`` instead draws a fresh start and target
 from each env's own key on every reset.
 """
 

@@ -31,10 +31,8 @@ class LearnerConfig:
     """Hyper-parameters of the learner (TD3's defaults of Fujimoto et al. 2018 where they apply)."""
 
     algo: str = "ddpg"
-    """'ddpg' (Algorithm 1 of the paper, the default) or 'td3' (twin critics, smoothing,
-    delayed actor). Measured: with the CPU preset TD3 reached 98.2% held-out success on 1,000
-    targets against DDPG's 96.9%; in 1-minute H100 runs DDPG led (91.8% with 3-step returns,
-    TD3 81.3% with 1-step; README, "Results")."""
+    """'ddpg' (Algorithm 1 of the paper) or 'td3' (twin critics, target-policy smoothing, a
+    delayed actor)."""
     actor_hidden: tuple[int, ...] = (256, 256, 256)
     """Widths of the actor's dense ReLU layers (the paper's Fig. 2 has three)."""
     critic_hidden: tuple[int, ...] = (256, 256, 256)
@@ -44,8 +42,7 @@ class LearnerConfig:
     critic_lr: float = 3e-4
     """Adam learning rate of the critic(s)."""
     gamma: float = 0.95
-    """Discount factor (0.95 beat 0.99 on one H100: 83% against 48% held-out success after
-    about 80 s, benchmarks/results/time_to_success_h100.json)."""
+    """Discount factor of the critic's target (the paper gives none; docs/task.md)."""
     tau: float = 0.005
     """Polyak rate of the target networks."""
     target_noise: float = 0.2
@@ -58,8 +55,7 @@ class LearnerConfig:
     """Global gradient-norm clip; 0 disables it."""
     n_step: int = 3
     """Steps of reward summed before bootstrapping (n-step returns, cut at episode ends and at
-    the end of each training iteration's chunk of env steps); 1 is Algorithm 1's target.
-    3 reached 92% held-out success in 67 s on one H100 against 84% for 1 (README)."""
+    the end of each training iteration's chunk of env steps); 1 is Algorithm 1's target."""
 
     def __post_init__(self) -> None:
         if self.algo not in ALGOS:

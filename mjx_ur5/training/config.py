@@ -46,8 +46,7 @@ class TrainConfig:
     parameters, moved this fraction towards the online actor after every iteration (the
     online actor still acts and learns); it damps the swings of the final DDPG iterate.
     Being per iteration, it averages over about num_envs x steps_per_iteration / rate env
-    steps (CPU preset: 205k; 0.01 at 4,096 envs: 6.5M, too slow for a one-minute run).
-    0: the online actor itself."""
+    steps. 0: the online actor itself."""
     normalize_observations: bool = True
     """Standardise observations with running statistics (kept in the checkpoint)."""
     eval_every: int = 200_000
@@ -163,17 +162,12 @@ def _build(cls, values: dict[str, Any]):
     return cls(**kwargs)
 
 
-# Defaults chosen per backend from measurements (README, "Training"). The CPU preset buys
-# gradient updates (the CPU's bottleneck) with narrower networks, learns at 1e-3 (59% held-out
-# success after 1M env steps against 18% at 3e-4, same seed) and saves a moving average of the
-# actor (at or above the online actor at 8 of 9 evaluations of one run); the GPU preset fills
-# a GPU with 4,096 envs and batch 4,096 at 4 updates per batched env step, spreads the
-# exploration noise over the envs (0.02 on env 0 to 0.4 on the last) and saves an average of
-# the actor over ~330k env steps (0.2 per 65k-step iteration). On one H200 (session 4,
-# benchmarks/results/time_to_success_h200_s4.json) the spread noise reached 90% held-out
-# success after 13-15M env steps against 15-19M with a single 0.1, and with the average 99%
-# after 47M, which neither the single noise (97.5-98.9% at 37M) nor the spread without the
-# average held.
+# Defaults per backend (what each choice buys: docs/results.md, "Ablations"). The CPU preset
+# buys gradient updates (the CPU's bottleneck) with narrower networks, learns at 1e-3 and saves
+# a moving average of the actor over about 205k env steps (0.005 per 1,024-step iteration); the
+# GPU preset fills a GPU with 4,096 envs and batch 4,096 at 4 updates per batched env step,
+# spreads the exploration noise over the envs (0.02 on env 0 to 0.4 on the last) and saves an
+# average of the actor over about 330k env steps (0.2 per 65k-step iteration).
 CPU_DEFAULTS: dict[str, dict[str, Any]] = {
     "train": {"num_envs": 64, "batch_size": 256, "updates_per_step": 1.0,
               "total_env_steps": 8_000_000, "time_limit_minutes": 13.5,

@@ -110,9 +110,9 @@ def train(cfg: RunConfig, log=print) -> TrainResult:
 
     t0 = time.time()
     # Worker threads build the evaluator (its held-out keys, then its program), the initial
-    # state and the metrics log (the TensorBoard writer's first import: 0.6-0.9 s on the
-    # 2-core CPU) while the iteration compiles, which XLA does outside the GIL. The first
-    # evaluation waits for its program, the first iteration for the state and the log.
+    # state and the metrics log (the TensorBoard writer's first import pulls in grpc and
+    # google-cloud-storage) while the iteration compiles, which XLA does outside the GIL. The
+    # first evaluation waits for its program, the first iteration for the state and the log.
     with concurrent.futures.ThreadPoolExecutor(max_workers=3) as pool:
         evaluator_future = pool.submit(lambda: make_evaluator(env, cfg).lower(
             state_shape.policy, state_shape.normalizer).compile())
