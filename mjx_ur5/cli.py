@@ -56,6 +56,8 @@ def _add_field(group, field: dataclasses.Field, hint, default: Any, doc: str) ->
             kwargs["choices"] = ("ddpg", "td3")
         if field.name == "action_mode":
             kwargs["choices"] = ("absolute", "delta")
+        if field.name == "success_rule":
+            kwargs["choices"] = ("pose", "arrive")
     group.add_argument(_flag(field.name), help=help_text, **kwargs)
 
 

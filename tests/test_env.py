@@ -4,6 +4,7 @@ ends, determinism, jit behaviour and configuration errors."""
 from __future__ import annotations
 
 import math
+from types import SimpleNamespace
 
 import jax
 import jax.numpy as jnp
@@ -29,6 +30,7 @@ from mjx_ur5.env import (
     make_env,
     target_set_keys,
 )
+from mjx_ur5.env.success import success_flags
 
 
 def _subsample(rollout, every=20):
@@ -117,6 +119,8 @@ def test_a_scene_off_the_dh_chain_falls_back_to_mjx_kinematics(tmp_path):
 
 
 # --- reward, eqs. (1)-(5) -------------------------------------------------------------------
+PAPER_REWARD = {"success_rule": "arrive", "orientation_penalty": 0.0}
+# The paper's reward (PAPER_REWARD):
 # (d_p, d_c, |o_e - o_d|) -> (r_d, r_o, r_a, r_k) with the defaults r_ah = 0.02, r_ap = 1,
 # o_th = 0.1, r_op = 0.001, r_th = 0.01, r_j = 0.005.
 REWARD_CASES = [
@@ -130,25 +134,73 @@ REWARD_CASES = [
 ]
 
 
+# The default reward: success needs the tool down (|o_e - o_d| < o_th) as well, and r_o pays
+# -k |o_e - o_d| at every step, k = 0.02.
+POSE_REWARD_CASES = [
+    ((0.500, 0.495, 0.050), (0.005, 0.001 - 0.001, 0.0, 0.0)),     # tool down, away
+    ((0.025, 0.019, 0.000), (0.006, 0.001, 1.0, 0.0)),             # arrival, tool down
+    ((0.025, 0.019, 0.099), (0.006, 0.001 - 0.00198, 1.0, 0.0)),   # just inside o_th
+    ((0.025, 0.019, 0.101), (0.006, -0.00202, 0.0, 0.0)),          # arrived, tilted
+    ((0.025, 0.019, 2.000), (0.006, -0.04, 0.0, 0.0)),             # arrived, tool up
+    ((0.050, 0.000, 0.300), (0.050, -0.006, 0.0, -0.005)),         # tilted, with a jerk
+]
+
+
+@pytest.fixture(scope="module")
+def paper_reward_env():
+    return make_env(**PAPER_REWARD)
+
+
 @pytest.mark.parametrize("inputs, expected", REWARD_CASES)
-def test_reward_terms_follow_eqs_2_to_5(env, inputs, expected):
-    terms = env.reward_terms(*(jnp.float32(x) for x in inputs))
+def test_reward_terms_follow_eqs_2_to_5(paper_reward_env, inputs, expected):
+    terms = paper_reward_env.reward_terms(*(jnp.float32(x) for x in inputs))
     assert tuple(terms) == REWARD_TERMS
     for name, value in zip(REWARD_TERMS, expected, strict=True):
         assert terms[name].dtype == jnp.float32
         assert float(terms[name]) == pytest.approx(value, abs=1e-6), name
 
 
+@pytest.mark.parametrize("inputs, expected", POSE_REWARD_CASES)
+def test_default_reward_pays_arrival_only_with_the_tool_down(env, inputs, expected):
+    assert env.cfg.success_rule == "pose" and env.cfg.orientation_penalty == 0.02
+    terms = env.reward_terms(*(jnp.float32(x) for x in inputs))
+    for name, value in zip(REWARD_TERMS, expected, strict=True):
+        assert float(terms[name]) == pytest.approx(value, abs=1e-6), name
+
+
+# (d_c, |o_e - o_d|) -> (arrived, pose_success); o_th = 0.1, r_ah = 0.02.
+SUCCESS_CASES = [
+    ((0.019, 0.05), (True, True)),    # neither far nor tilted
+    ((0.019, 0.15), (True, False)),   # tilted
+    ((0.021, 0.05), (False, False)),  # far
+    ((0.300, 1.50), (False, False)),  # both
+]
+
+
+@pytest.mark.parametrize("inputs, expected", SUCCESS_CASES)
+@pytest.mark.parametrize("rule", ["pose", "arrive"])
+def test_success_rule_on_hand_built_states(inputs, expected, rule):
+    cfg = EnvConfig(success_rule=rule)
+    arrived, pose, success = success_flags(cfg, *(np.float32(x) for x in inputs))
+    assert (bool(arrived), bool(pose)) == expected
+    assert bool(success) == (expected[1] if rule == "pose" else expected[0])
+    # The env's JAX path gives the same flags, as floats.
+    env_flags = UR5Reach.success(SimpleNamespace(cfg=cfg), *(jnp.float32(x) for x in inputs))
+    assert [float(f) for f in env_flags] == [float(arrived), float(pose), float(success)]
+
+
 def test_reward_terms_use_the_configured_constants():
     cfg = EnvConfig(arrive_threshold=0.05, arrive_reward=10.0, orientation_threshold=0.3,
-                    orientation_reward=0.2, smoothness_threshold=0.001, smoothness_penalty=0.7)
+                    orientation_reward=0.2, orientation_penalty=0.5, smoothness_threshold=0.001,
+                    smoothness_penalty=0.7)
     env = UR5Reach(cfg)
     d_p = jnp.array([0.50, 0.50, 0.06, 0.06], jnp.float32)
     d_c = jnp.array([0.4995, 0.49, 0.049, 0.051], jnp.float32)
     err = jnp.array([0.29, 0.31, 0.0, 1.0], jnp.float32)
     terms = {k: np.asarray(v) for k, v in env.reward_terms(d_p, d_c, err).items()}
     np.testing.assert_allclose(terms["distance_reward"], [0.0005, 0.01, 0.011, 0.009], atol=1e-6)
-    np.testing.assert_array_equal(terms["orientation_reward"], np.float32([0.2, 0, 0.2, 0]))
+    np.testing.assert_allclose(terms["orientation_reward"],
+                               np.float32([0.2 - 0.145, -0.155, 0.2, -0.5]), atol=1e-6)
     np.testing.assert_array_equal(terms["arrive_reward"], [0, 0, 10, 0])
     np.testing.assert_array_equal(terms["smoothness_reward"], np.float32([0, -0.7, -0.7, -0.7]))
 
@@ -180,16 +232,19 @@ def test_reward_of_real_steps_is_eq_1(random_rollout):
             if (min(abs(error - cfg.orientation_threshold), abs(distance - cfg.arrive_threshold),
                     abs(abs(r_d) - cfg.smoothness_threshold)) < 1e-4):
                 continue  # too close to a threshold for a float32 / float64 comparison
-            expected = (r_d + cfg.orientation_reward * (error < cfg.orientation_threshold)
-                        + cfg.arrive_reward * (distance < cfg.arrive_threshold)
+            down = error < cfg.orientation_threshold
+            success = (distance < cfg.arrive_threshold) and (down or cfg.success_rule != "pose")
+            expected = (r_d + cfg.orientation_reward * down - cfg.orientation_penalty * error
+                        + cfg.arrive_reward * success
                         - cfg.smoothness_penalty * (abs(r_d) > cfg.smoothness_threshold))
             assert steps["reward"][t, i] == pytest.approx(expected, abs=1e-5)
             assert metrics["orientation_error"][t, i] == pytest.approx(error, abs=1e-5)
             checked += 1
     assert checked > 1500
     # Both sides of every threshold occur in these rollouts.
-    for name in ("orientation_reward", "smoothness_reward"):
-        assert (metrics[name] != 0).any() and (metrics[name] == 0).any()
+    down = metrics["orientation_error"] < cfg.orientation_threshold
+    assert down.any() and (~down).any()
+    assert (metrics["smoothness_reward"] != 0).any() and (metrics["smoothness_reward"] == 0).any()
 
 
 # --- joint ranges and action modes ----------------------------------------------------------

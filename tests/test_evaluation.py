@@ -227,14 +227,25 @@ def test_train_then_eval_end_to_end(trained_run, env, episodes, ik_eval, tmp_pat
     assert sum(b["episodes"] for b in bins) == NUM_TARGETS
     assert sum(b["successes"] for b in bins) == blob["successes"]
     assert blob["failures"]["failures"] == NUM_TARGETS - blob["successes"]
-    assert "success by start distance: " in stdout
+    assert "arrival by start distance: " in stdout
     assert len(blob["rows"]) == NUM_TARGETS
     assert np.allclose([r["target"] for r in blob["rows"]], episodes["target"], atol=1e-6)
     assert set(blob["rows"][0]) >= {"index", "success", "steps", "time_to_arrival",
                                     "final_distance", "final_orientation_angle_deg",
                                     "jerk_rms", "jerk_max", "limit_excess_max",
                                     "limit_excess_steps", "limit_stops", "ee_path_length"}
+    assert 0.0 <= blob["pose_success_rate"] <= blob["success_rate"]
+    assert blob["pose_successes"] == sum(r["pose_success"] for r in blob["rows"])
+    assert set(blob["failures"]["pose_failures"]) == {"far", "tilted", "both"}
+    assert sum(blob["failures"]["pose_failures"].values()) == \
+        NUM_TARGETS - blob["pose_successes"]
     table = [line for line in stdout.splitlines() if line.startswith("| ")]
+    # Pose success, then arrival; this OMPL file predates the pose columns.
+    assert table[0] == f"| Method | 10 trials | 20 trials | {NUM_TARGETS} targets |"
+    assert table[2] == "| OMPL RRTConnect 1 s | - | - | - |"
+    assert table[3].startswith("| TD3 (64 env steps) |")
+    assert table[4].startswith("| IK | 100.0 [72.2, 100.0] |")
+    table = table[5:]
     assert table[0] == f"| Method | 10 trials | 20 trials | {NUM_TARGETS} targets |"
     assert table[2].startswith("| OMPL RRTConnect 1 s | 80.0 [49.0, 94.3] |")
     assert table[3].startswith("| TD3 (64 env steps) |")

@@ -109,9 +109,11 @@ def test_choose_episodes_alternates_half_planes_successes_first():
     assert choose_episodes(success, np.array(["left"] * 6), 3) == [1, 3, 4]
 
 
-def _eval_report(algo="td3", step=1000, rates=(1.0, 0.95), rate=0.9, n=40):
+def _eval_report(algo="td3", step=1000, rates=(1.0, 0.95), rate=0.9, n=40, pose=None):
+    pose_fields = {} if pose is None else {"pose_success_rate": pose[2],
+                                           "pose_trials": {"10": pose[0], "20": pose[1]}}
     return {"kind": report.KIND, "algo": algo, "step": step, "seed": 0, "num_targets": n,
-            "success_rate": rate, "trials": {"10": rates[0], "20": rates[1]},
+            "success_rate": rate, "trials": {"10": rates[0], "20": rates[1]}, **pose_fields,
             "metrics": {"time_to_arrival": {"median": 0.8}, "jerk_rms": {"median": 900.0},
                         "jerk_max": {"median": 4000.0}, "ee_path_length": {"median": 0.6},
                         "episodes_outside_allowable": 0, "limit_excess_max": {"max": 0.0},
@@ -120,8 +122,9 @@ def _eval_report(algo="td3", step=1000, rates=(1.0, 0.95), rate=0.9, n=40):
 
 def test_table_1_markdown_with_full_and_minimal_ompl_files():
     rows = [{"planner": "RRTConnect", "time_limit": 1.0, "index": i, "success": i % 4 != 0,
-             "jerk_rms": 2000.0 + i, "limit_excess_steps": int(i == 3),
-             "limit_excess_max": 0.5 * (i == 3)} for i in range(40)]
+             "pose_success": i % 4 != 0 and i % 5 != 1, "jerk_rms": 2000.0 + i,
+             "limit_excess_steps": int(i == 3), "limit_excess_max": 0.5 * (i == 3)}
+            for i in range(40)]
     full = {"kind": "ompl_sweep", "seed": 0, "num_targets": 40, "success_rate": 0.75,
             "trials": {"10": 0.7, "20": 0.75, "40": 0.75},
             "primary": {"planner": "RRTConnect", "time_limit": 1.0},
@@ -130,9 +133,19 @@ def test_table_1_markdown_with_full_and_minimal_ompl_files():
                       "jerk_rms": {"median": 2019.5}, "episodes_outside_allowable": 1}],
             "rows": rows}
     minimal = {"kind": "ompl_sweep", "seed": 0, "num_targets": 40, "success_rate": 0.5}
-    text = report.markdown_comparison(_eval_report(), [full, minimal],
+    text = report.markdown_comparison(_eval_report(pose=(0.9, 0.9, 0.8)), [full, minimal],
                                       [_eval_report("ddpg", 2000, (0.9, 0.9), 0.85)])
     lines = [line for line in text.splitlines() if line.startswith("| ") and "---" not in line]
+    # Pose success first; a file without it (the minimal OMPL one, the DDPG report) has '-'.
+    assert lines[0] == "| Method | 10 trials | 20 trials | 40 targets |"
+    # Episodes miss arrival at i % 4 == 0 and pose at i % 5 == 1 too: 5 of the first 10 and
+    # 12 of the first 20 have pose success; the run's summary has no pose rate.
+    assert lines[1] == "| OMPL RRTConnect 1 s | 50.0 [23.7, 76.3] | 60.0 [38.7, 78.1] | - |"
+    assert lines[2] == "| OMPL | - | - | - |"
+    assert lines[3].startswith("| TD3 (1,000 env steps) | 90.0 [59.6, 98.2] | 90.0 [69.9, 97.2]")
+    assert lines[3].endswith("| 80.0 [65.2, 89.5] |")
+    assert lines[4] == "| DDPG (2,000 env steps) | - | - | - |"
+    lines = lines[5:]
     assert lines[0] == "| Method | 10 trials | 20 trials | 40 targets |"
     assert lines[1].startswith("| OMPL RRTConnect 1 s | 70.0 [39.7, 89.2] | 75.0 [53.1, 88.8] |")
     assert lines[2] == "| OMPL | - | - | 50.0 [35.2, 64.8] |"
@@ -193,11 +206,30 @@ def test_failure_breakdown_bins_by_start_distance_and_names_the_failures():
     assert out["final_distance"]["max"] == pytest.approx(0.2)
     empty = metrics.failure_breakdown(per_episode, edges=(5.0,))
     assert empty["by_start_distance"][1] == {"from": 5.0, "to": None, "episodes": 0,
-                                             "successes": 0, "rate": None}
+                                             "successes": 0, "rate": None,
+                                             "pose_successes": 0, "pose_rate": None}
     with pytest.raises(ValueError, match="must increase"):
         metrics.failure_breakdown(per_episode, edges=(1.0, 0.5))
     text = report.failure_lines(out)
-    assert text[0].startswith("success by start distance: 0.0-0.5 m 50.0% (2) | ")
+    assert text[0].startswith("arrival by start distance: 0.0-0.5 m 50.0% (2) | ")
     assert "1.2+ m 50.0% (2)" in text[0]
     assert text[1].startswith("3 failures: 2 end with the tool flipped")
     assert "median 110 mm, max 200 mm" in text[1]
+
+
+def test_pose_failures_are_named_far_tilted_or_both():
+    # Hand-built episodes, o_th = 0.1: (arrived, pose success, final |o_e - o_d|).
+    per_episode = {
+        "success": np.array([True, True, False, False, False, True]),
+        "pose_success": np.array([True, False, False, False, False, True]),
+        "final_orientation_error": np.array([0.02, 0.3, 0.05, 0.5, 1.9, 0.09]),
+        "initial_distance": np.array([0.2, 0.4, 0.5, 0.9, 1.1, 1.3]),
+        "final_orientation_angle_deg": np.zeros(6), "limit_stops": np.zeros(6),
+        "final_distance": np.array([0.01, 0.01, 0.3, 0.2, 0.4, 0.015]),
+    }
+    assert metrics.pose_failure_causes(per_episode, 0.1) == {"tilted": 1, "far": 1, "both": 2}
+    out = metrics.failure_breakdown(per_episode, orientation_threshold=0.1)
+    assert out["pose_failures"] == {"tilted": 1, "far": 1, "both": 2}
+    assert [b["pose_successes"] for b in out["by_start_distance"]] == [1, 0, 0, 0, 1]
+    assert "1 arrived tilted, 1 far (tool down), 2 far and tilted" in \
+        "\n".join(report.failure_lines(out))

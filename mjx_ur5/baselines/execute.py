@@ -25,6 +25,7 @@ import numpy as np
 
 from mjx_ur5.baselines.collision import CollisionChecker
 from mjx_ur5.env.config import ARM_JOINTS, EnvConfig
+from mjx_ur5.env.success import success_flags, tool_axis_error
 
 # Acceleration bound of Universal Robots' MoveIt configuration (ur_moveit_config's
 # joint_limits.yaml, "chosen conservatively"): 10 rad/s^2 on the big joints.
@@ -115,7 +116,9 @@ class Rollout:
     q: np.ndarray             # (k + 1, 6) arm joint angles
     end_effector: np.ndarray  # (k + 1, 3) suction-tip position
     distance: np.ndarray      # (k + 1,) distance to the target
+    orientation_error: np.ndarray  # (k + 1,) |o_e - o_d| of the tool axis
     arrival_step: int | None  # first control step (1-based) with distance < arrive_threshold
+    pose_step: int | None     # first control step arrived with the tool within o_th of down
     collision_step: int | None  # first control step whose state collides in the full scene
 
 
@@ -139,7 +142,8 @@ class Executor:
     def run(self, trajectory: Trajectory, start_q: np.ndarray, target: np.ndarray,
             max_steps: int) -> Rollout:
         """Execute ``trajectory`` from rest at ``start_q`` (6,) for up to ``max_steps`` control
-        steps, stopping at arrival at ``target`` (3,), as the env's episode does."""
+        steps, stopping at success at ``target`` (3,) under the env's ``success_rule``, as
+        the env's episode does; arrival and pose success are both recorded."""
         m, d, cfg = self.model, self.data, self.cfg
         mujoco.mj_resetData(m, d)
         d.qpos[self.qpos_index] = start_q
@@ -147,7 +151,8 @@ class Executor:
         d.mocap_pos[0] = target
         mujoco.mj_kinematics(m, d)
         qs, ees = [d.qpos[self.qpos_index].copy()], [d.site_xpos[self.ee_site].copy()]
-        arrival = collision = None
+        tilts = [tool_axis_error(d.site_xmat[self.ee_site])]
+        arrival = pose = collision = None
         for step in range(1, max_steps + 1):
             d.ctrl[self.ctrl_index] = trajectory.position(step * cfg.control_dt)
             mujoco.mj_step(m, d, nstep=cfg.physics_substeps)
@@ -155,15 +160,22 @@ class Executor:
             q = d.qpos[self.qpos_index].copy()
             qs.append(q)
             ees.append(d.site_xpos[self.ee_site].copy())
+            tilts.append(tool_axis_error(d.site_xmat[self.ee_site]))
             if collision is None and self.checker is not None and not self.checker.is_valid(q):
                 collision = step
-            if np.linalg.norm(ees[-1] - target) < cfg.arrive_threshold:
+            arrived, posed, success = success_flags(
+                cfg, float(np.linalg.norm(ees[-1] - target)), tilts[-1])
+            if arrived and arrival is None:
                 arrival = step
+            if posed and pose is None:
+                pose = step
+            if success:
                 break
         ee = np.array(ees)
         return Rollout(q=np.array(qs), end_effector=ee,
                        distance=np.linalg.norm(ee - np.asarray(target), axis=1),
-                       arrival_step=arrival, collision_step=collision)
+                       orientation_error=np.array(tilts), arrival_step=arrival,
+                       pose_step=pose, collision_step=collision)
 
     def untimed_steps(self, trajectory: Trajectory, settle_time: float) -> int:
         """Control steps covering the trajectory plus ``settle_time``, at least one episode."""

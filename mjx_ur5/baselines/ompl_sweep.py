@@ -35,6 +35,7 @@ from mjx_ur5.baselines.pipeline import (
     OmplBaseline,
 )
 from mjx_ur5.baselines.planner import PLANNER_WARNINGS, PLANNERS, PlannerConfig
+from mjx_ur5.evaluation.metrics import orientation_angle, wilson_interval
 from mjx_ur5.jsonutil import clean_json
 
 TRIAL_COUNTS = (10, 20, 40)  # the paper's Table 1 columns
@@ -161,8 +162,10 @@ def trial_rates(successes: Sequence[bool]) -> dict[str, float]:
 def aggregate(run: PlannerConfig, rows: list[dict]) -> dict:
     """Per-run summary of per-episode ``rows``."""
     successes = [bool(r["success"]) for r in rows]
+    poses = [bool(r["pose_success"]) for r in rows]
     executed = [r for r in rows if r["jerk_rms"] is not None]
     won = [r for r in rows if r["success"]]
+    tilts = [r["arrival_orientation_error"] for r in won]
     return {
         "planner": run.planner,
         "time_limit": run.time_limit,
@@ -170,6 +173,11 @@ def aggregate(run: PlannerConfig, rows: list[dict]) -> dict:
         "success_rate": float(np.mean(successes)),
         "success_rate_untimed": float(np.mean([bool(r["success_untimed"]) for r in rows])),
         "trials": trial_rates(successes),
+        "pose_success_rate": float(np.mean(poses)),
+        "pose_success_ci95": list(wilson_interval(sum(poses), len(poses))),
+        "pose_trials": trial_rates(poses),
+        "arrival_orientation_angle_deg": _stats(
+            [float(np.degrees(orientation_angle(t))) for t in tilts if t is not None]),
         "failures": {cause: sum(r["failure"] == cause for r in rows) for cause in FAILURE_CAUSES},
         "failure_details": _counts(f"{r['failure']}:{r['failure_detail']}" for r in rows
                                    if r["failure"]),
@@ -219,6 +227,9 @@ def summarise(cfg: SweepConfig, runs: list[PlannerConfig], data: dict, rows: lis
         "success_rate": primary["success_rate"],
         "success_rate_untimed": primary["success_rate_untimed"],
         "trials": primary["trials"],
+        "pose_success_rate": primary["pose_success_rate"],
+        "pose_success_ci95": primary["pose_success_ci95"],
+        "pose_trials": primary["pose_trials"],
         "runs": aggregates,
         "config": {
             "planner": planner_settings,
@@ -238,10 +249,10 @@ def summarise(cfg: SweepConfig, runs: list[PlannerConfig], data: dict, rows: lis
 def markdown_table(report: dict) -> str:
     """The runs of ``report`` as a markdown table."""
     lines = [
-        "| planner | limit (s) | success | untimed | 10 / 20 / 40 trials | no_ik | collision "
-        "| timeout | miss | plan time median (ms) | arrival median (s) | jerk RMS median "
-        "| episodes outside allowable |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+        "| planner | limit (s) | pose success | arrival | untimed | 10 / 20 / 40 trials | no_ik "
+        "| collision | timeout | miss | plan time median (ms) | arrival median (s) "
+        "| jerk RMS median | episodes outside allowable |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     def median(stat: dict | None, scale: float, spec: str) -> str:
         return format(stat["median"] * scale, spec) if stat else "-"
@@ -250,7 +261,8 @@ def markdown_table(report: dict) -> str:
         trials = " / ".join(f"{100 * v:.1f}" for v in run["trials"].values()) or "-"
         f = run["failures"]
         lines.append(
-            f"| {run['planner']} | {run['time_limit']:g} | {100 * run['success_rate']:.1f}% "
+            f"| {run['planner']} | {run['time_limit']:g} "
+            f"| {100 * run['pose_success_rate']:.1f}% | {100 * run['success_rate']:.1f}% "
             f"| {100 * run['success_rate_untimed']:.1f}% | {trials} | {f['no_ik']} "
             f"| {f['collision']} | {f['planning_timeout']} | {f['execution_miss']} "
             f"| {median(run['plan_time'], 1e3, '.1f')} "

@@ -125,10 +125,12 @@ class OmplBaseline:
 
         max_steps = self.executor.untimed_steps(trajectory, self.cfg.execution.settle_time)
         rollout = self.executor.run(trajectory, start_q, target, max_steps)
-        arrival = rollout.arrival_step
+        arrival, pose = rollout.arrival_step, rollout.pose_step
         success = arrival is not None and arrival <= env.episode_length
-        # The episode the env would run: up to arrival, at most episode_length steps.
-        end = min(arrival if arrival is not None else env.episode_length, env.episode_length)
+        pose_success = pose is not None and pose <= env.episode_length
+        # The episode the env would run: up to success under its rule, at most episode_length.
+        ends = pose if env.success_rule == "pose" else arrival
+        end = min(ends if ends is not None else env.episode_length, env.episode_length)
         q, ee = rollout.q[: end + 1], rollout.end_effector[: end + 1]
         # eval.py's definition is over the actuated joints (the RL method holds the wrists);
         # the planner moves all six, so the whole-arm figure is kept too.
@@ -139,7 +141,11 @@ class OmplBaseline:
         collided = rollout.collision_step is not None and rollout.collision_step <= end
         row.update(
             success=success,
+            pose_success=pose_success,
             success_untimed=arrival is not None,
+            pose_success_untimed=pose is not None,
+            arrival_orientation_error=(float(rollout.orientation_error[arrival])
+                                       if arrival is not None else None),
             time_to_arrival=arrival * env.control_dt if success else None,
             time_to_arrival_untimed=arrival * env.control_dt if arrival is not None else None,
             final_distance=float(rollout.distance[min(end, len(rollout.distance) - 1)]),
@@ -149,8 +155,12 @@ class OmplBaseline:
             ee_path_length=metrics.path_length(ee),
             executed_collision=bool(collided),
         )
-        if not success:
-            return _failed(row, "execution_miss", "late" if arrival is not None else "no_arrival")
+        if not (pose_success if env.success_rule == "pose" else success):
+            if success:
+                detail = "tilted"  # arrived in time, never with the tool down in time
+            else:
+                detail = "late" if arrival is not None else "no_arrival"
+            return _failed(row, "execution_miss", detail)
         return row
 
 
@@ -162,7 +172,9 @@ def _empty_row() -> dict:
             "jerk_max", "jerk_rms_all_joints", "jerk_max_all_joints", "limit_excess_max",
             "limit_excess_steps", "ee_path_length", "executed_collision")
     row = dict.fromkeys(keys)
-    row.update(success=False, success_untimed=False, failure=None, failure_detail=None)
+    row.update(success=False, pose_success=False, success_untimed=False,
+               pose_success_untimed=False, arrival_orientation_error=None, failure=None,
+               failure_detail=None)
     return row
 
 

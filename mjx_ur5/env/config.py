@@ -9,6 +9,7 @@ from pathlib import Path
 SCENE_DIR = Path(__file__).resolve().parents[2] / "scenes"
 ARM_JOINTS = ("shoulder_pan", "shoulder_lift", "elbow", "wrist_1", "wrist_2", "wrist_3")
 ACTION_MODES = ("absolute", "delta")
+SUCCESS_RULES = ("pose", "arrive")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -56,14 +57,22 @@ class EnvConfig:
     episode_length: int = 200
     """Control steps before truncation (T in Algorithm 1)."""
 
+    success_rule: str = "pose"
+    """What counts as success, ends the episode and earns r_a: 'pose' (the end effector
+    within ``arrive_threshold`` of the target AND the tool within ``orientation_threshold``
+    of straight down at the same step, the paper's aim for its suction gripper) or 'arrive'
+    (within ``arrive_threshold`` alone, eq. 4 as written)."""
     arrive_threshold: float = 0.02
-    """r_ah: success when the end effector is closer than this to the target."""
+    """r_ah: the end effector has arrived when it is closer than this to the target."""
     arrive_reward: float = 1.0
-    """r_ap: reward on arrival (eq. 4); the episode terminates there."""
+    """r_ap: reward on success (eq. 4, under ``success_rule``); the episode terminates there."""
     orientation_threshold: float = 0.1
     """o_th: bound on |o_e - o_d|, the norm between the tool axis and straight down (eq. 3)."""
     orientation_reward: float = 0.001
     """r_op: reward for each step with the tool within ``orientation_threshold`` of down."""
+    orientation_penalty: float = 0.02
+    """k: a dense term -k |o_e - o_d| added to r_o at every step, so that a tilt costs at the
+    scale of r_d (at most 0.01 per step unpunished by r_k); 0 leaves eq. 3 as written."""
     smoothness_threshold: float = 0.01
     """r_th: bound on |r_d|, the end-effector travel towards the goal in one step (eq. 5)."""
     smoothness_penalty: float = 0.005
@@ -109,6 +118,9 @@ def validate(cfg: EnvConfig) -> None:
             raise ValueError(f"allowable range of {name} is empty: low {lo} >= high {hi}")
         if not lo <= h <= hi:
             raise ValueError(f"home angle {h} of {name} lies outside its range [{lo}, {hi}]")
+    if cfg.success_rule not in SUCCESS_RULES:
+        raise ValueError(f"success_rule must be one of {SUCCESS_RULES}, got "
+                         f"{cfg.success_rule!r}")
     if cfg.action_mode not in ACTION_MODES:
         raise ValueError(f"action_mode must be one of {ACTION_MODES}, got {cfg.action_mode!r}")
     positive = ("control_dt", "max_joint_speed", "arrive_threshold", "orientation_threshold",
@@ -116,8 +128,8 @@ def validate(cfg: EnvConfig) -> None:
     for field in positive:
         if not getattr(cfg, field) > 0:
             raise ValueError(f"{field} must be > 0, got {getattr(cfg, field)}")
-    non_negative = ("start_noise", "arrive_reward", "orientation_reward", "smoothness_penalty",
-                    "min_start_distance")
+    non_negative = ("start_noise", "arrive_reward", "orientation_reward", "orientation_penalty",
+                    "smoothness_penalty", "min_start_distance")
     for field in non_negative:
         if getattr(cfg, field) < 0:
             raise ValueError(f"{field} must be >= 0, got {getattr(cfg, field)}")

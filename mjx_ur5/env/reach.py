@@ -10,7 +10,10 @@ One environment is pure functions of (model, data); batches come from ``jax.vmap
   [13:16] goal - wrist 2, m
   [16]    |goal - end effector| (d_c), m
 
-Reward r = r_d + r_o + r_a + r_k (eqs. 1-5), each term in ``state.metrics``.
+Reward r = r_d + r_o + r_a + r_k (eqs. 1-5), each term in ``state.metrics``. Success follows
+``EnvConfig.success_rule``: 'pose' needs arrival (d_c < r_ah) with the tool within o_th of
+straight down at the same step, 'arrive' arrival alone; success terminates the episode and
+earns r_a. ``state.metrics`` reports both ``arrived`` and ``pose_success`` whatever the rule.
 Joint angles stay inside the allowable ranges by construction: the servo targets are kept in
 range and rate-limited, and after each control step an angle that the servo carried past a
 bound is put back on it with its outward velocity removed (an ideal hard stop). How often that
@@ -29,6 +32,7 @@ from mujoco import mjx
 from mjx_ur5 import kinematics
 from mjx_ur5.env import targets
 from mjx_ur5.env.config import EnvConfig, scene_path
+from mjx_ur5.env.success import DOWN, success_flags
 
 OBS_SIZE = 17
 OBS_SLICES = {
@@ -40,7 +44,6 @@ OBS_SLICES = {
     "goal_distance": slice(16, 17),
 }
 REWARD_TERMS = ("distance_reward", "orientation_reward", "arrive_reward", "smoothness_reward")
-DOWN = np.array([0.0, 0.0, -1.0])
 
 
 def load_model(cfg: EnvConfig) -> mujoco.MjModel:
@@ -128,14 +131,14 @@ class UR5Reach(Env):
         zero = jnp.zeros(())
         metrics = {name: zero for name in REWARD_TERMS}
         metrics.update(distance=distance, orientation_error=self._orientation_error(data),
-                       success=zero, limit_stops=zero)
+                       success=zero, arrived=zero, pose_success=zero, limit_stops=zero)
         info = {
             "rng": k_next,          # (2,) key of the next automatic reset
             "step": jnp.zeros((), jnp.int32),
             "joint_target": q,      # (n_actuated,) rate-limited servo targets
             "distance": distance,   # d_c of this state, the next step's d_p
             "truncation": zero,     # 1.0 when the episode ended on the time limit
-            "terminated": zero,     # 1.0 when the episode ended by arrival
+            "terminated": zero,     # 1.0 when the episode ended by success (success_rule)
         }
         return State(data, self._obs(data), zero, zero, metrics, info)
 
@@ -167,31 +170,47 @@ class UR5Reach(Env):
         terms = self.reward_terms(d_p, d_c, orientation_error)
         reward = sum(terms[name] for name in REWARD_TERMS)
         step = state.info["step"] + 1
-        terminated = (d_c < cfg.arrive_threshold).astype(jnp.float32)
+        arrived, pose_success, success = self.success(d_c, orientation_error)
+        terminated = success
         truncated = (1.0 - terminated) * (step >= cfg.episode_length)
         metrics = dict(terms, distance=d_c, orientation_error=orientation_error,
-                       success=terminated, limit_stops=stops)
+                       success=success, arrived=arrived, pose_success=pose_success,
+                       limit_stops=stops)
         info = dict(state.info, step=step, joint_target=joint_target, distance=d_c,
                     truncation=truncated, terminated=terminated)
         done = jnp.maximum(terminated, truncated)
         return state.replace(pipeline_state=data, obs=self._obs(data), reward=reward, done=done,
                              metrics=metrics, info=info)
 
-    # --- reward, eqs. (1)-(5) -----------------------------------------------------------
+    # --- success and reward, eqs. (1)-(5) -----------------------------------------------
+    def success(self, d_c: jax.Array,
+                orientation_error: jax.Array) -> tuple[jax.Array, jax.Array, jax.Array]:
+        """(arrived, pose_success, success) of a state, each 0.0 or 1.0.
+
+        arrived: d_c < r_ah; pose_success: arrived and |o_e - o_d| < o_th (the tool pointing
+        down within eq. 3's threshold); success: the one of the two ``success_rule`` names.
+        """
+        flags = success_flags(self.cfg, d_c, orientation_error)
+        return tuple(jnp.asarray(x, jnp.float32) for x in flags)
+
     def reward_terms(self, d_p: jax.Array, d_c: jax.Array,
                      orientation_error: jax.Array) -> dict[str, jax.Array]:
         """The four reward terms of eq. (1) from the previous and current goal distance.
 
-        r_d = d_p - d_c (eq. 2); r_o = r_op if |o_e - o_d| < o_th (eq. 3); r_a = r_ap if
-        |d_c| < r_ah (eq. 4); r_k = -r_j if |r_d| > r_th (eq. 5).
+        r_d = d_p - d_c (eq. 2); r_o = r_op if |o_e - o_d| < o_th (eq. 3), minus
+        k |o_e - o_d| (``orientation_penalty``, 0 in the paper); r_a = r_ap on success (eq. 4:
+        |d_c| < r_ah, and with the 'pose' rule the tool within o_th of down as well);
+        r_k = -r_j if |r_d| > r_th (eq. 5).
         """
         cfg = self.cfg
         r_d = d_p - d_c
+        _, _, success = self.success(d_c, orientation_error)
         terms = {
             "distance_reward": r_d,
             "orientation_reward": jnp.where(orientation_error < cfg.orientation_threshold,
-                                            cfg.orientation_reward, 0.0),
-            "arrive_reward": jnp.where(d_c < cfg.arrive_threshold, cfg.arrive_reward, 0.0),
+                                            cfg.orientation_reward, 0.0)
+            - cfg.orientation_penalty * orientation_error,
+            "arrive_reward": cfg.arrive_reward * success,
             "smoothness_reward": jnp.where(jnp.abs(r_d) > cfg.smoothness_threshold,
                                            -cfg.smoothness_penalty, 0.0),
         }

@@ -4,8 +4,12 @@ Arrays follow ``Trajectory``: time first, then episodes. An episode of ``steps``
 steps has the ``steps + 1`` samples ``x[0..steps]`` (start included); samples past its end
 repeat the last state and are ignored.
 
-  success                 arrival within ``arrive_threshold`` (the episode terminates there)
-  steps_to_arrival        control steps to arrival (successes only); seconds = steps * dt
+  success                 arrival: within ``arrive_threshold`` of the target at some step
+  pose_success            arrival with the tool within ``orientation_threshold`` of straight
+                          down at the same step (the paper's tool-down aim)
+  steps_to_arrival        control steps to the first arrival (arrivals only); seconds = steps * dt
+  steps_to_pose           control steps to the first pose success (pose successes only)
+  arrival_orientation     the tool's angle from down at the first arrival, degrees
   final_distance          |goal - end effector| at the end of the episode, m
   final_orientation       |o_e - o_d| at the end (0: tool straight down, 2: straight up), and
                           the angle between tool axis and down, 2 asin(|o_e - o_d| / 2)
@@ -120,21 +124,31 @@ def at_step(x: np.ndarray, steps: np.ndarray) -> np.ndarray:
 def episode_metrics(traj, env_cfg) -> dict[str, np.ndarray]:
     """Per-episode metrics (each (B,)) of a ``Trajectory`` of episodes of ``env_cfg``.
 
-    ``steps_to_arrival`` and ``time_to_arrival`` are NaN where the episode did not arrive.
+    ``steps_to_arrival`` and ``time_to_arrival`` are NaN where the episode did not arrive,
+    ``steps_to_pose`` and ``time_to_pose`` where it had no pose success.
     """
     steps = np.asarray(traj.steps).astype(np.int64)
     success = np.asarray(traj.success) > 0.5
+    pose = np.asarray(traj.pose_success) > 0.5
+    arrival_steps = np.asarray(traj.arrival_steps).astype(np.int64)
+    pose_steps = np.asarray(traj.pose_steps).astype(np.int64)
     dt = env_cfg.control_dt
     q = np.asarray(traj.joint_angles)
     jerk_rms, jerk_max = jerk_stats(q, steps, dt)
     excess_max, excess_steps = limit_excess(q, steps, env_cfg.allowable_low,
                                             env_cfg.allowable_high)
     final_orientation = at_step(traj.orientation_error, steps).astype(np.float64)
+    arrival_tilt = at_step(traj.orientation_error, np.minimum(arrival_steps, steps))
     return {
         "success": success,
+        "pose_success": pose,
         "steps": steps,
-        "steps_to_arrival": np.where(success, steps, np.nan),
-        "time_to_arrival": np.where(success, steps * dt, np.nan),
+        "steps_to_arrival": np.where(success, arrival_steps, np.nan),
+        "time_to_arrival": np.where(success, arrival_steps * dt, np.nan),
+        "steps_to_pose": np.where(pose, pose_steps, np.nan),
+        "time_to_pose": np.where(pose, pose_steps * dt, np.nan),
+        "arrival_orientation_angle_deg": np.where(
+            success, np.degrees(orientation_angle(arrival_tilt)), np.nan),
         "initial_distance": np.asarray(traj.distance[0], np.float64),
         "final_distance": at_step(traj.distance, steps).astype(np.float64),
         "final_orientation_error": final_orientation,
@@ -179,18 +193,35 @@ START_DISTANCE_EDGES = (0.5, 0.8, 1.0, 1.2)
 FLIPPED_DEG = 90.0
 
 
+def pose_failure_causes(per_episode: dict[str, np.ndarray], orientation_threshold: float
+                        ) -> dict[str, int]:
+    """Why episodes missed pose success: {'tilted': arrived but never with the tool down,
+    'far': never arrived, tool down at the end, 'both': never arrived, tool tilted at the end}.
+    """
+    m = per_episode
+    arrived = np.asarray(m["success"], bool)
+    missed = ~np.asarray(m["pose_success"], bool)
+    down_at_end = np.asarray(m["final_orientation_error"]) < orientation_threshold
+    return {"tilted": int((missed & arrived).sum()),
+            "far": int((missed & ~arrived & down_at_end).sum()),
+            "both": int((missed & ~arrived & ~down_at_end).sum())}
+
+
 def failure_breakdown(per_episode: dict[str, np.ndarray],
-                      edges: Sequence[float] = START_DISTANCE_EDGES) -> dict:
+                      edges: Sequence[float] = START_DISTANCE_EDGES,
+                      orientation_threshold: float | None = None) -> dict:
     """Where the failures of ``episode_metrics`` output lie.
 
-    Returns {'by_start_distance': [{'from', 'to', 'episodes', 'successes', 'rate'}, ...] (bins
-    [0, e0), [e0, e1), ..., [e_last, inf), 'to' None for the last; 'rate' None for an empty
-    bin), 'failures', 'tool_flipped' (failures ending more than 90 degrees from down),
-    'limit_stopped' (failures in which a hard stop acted), 'final_distance' (``stats`` of the
-    failures' final distances, m)}.
+    Returns {'by_start_distance': [{'from', 'to', 'episodes', 'successes', 'rate',
+    'pose_successes', 'pose_rate'}, ...] (bins [0, e0), [e0, e1), ..., [e_last, inf), 'to'
+    None for the last; rates None for an empty bin), 'failures' (episodes that never arrived),
+    'tool_flipped' (of those, ending more than 90 degrees from down), 'limit_stopped' (of
+    those, a hard stop acted), 'final_distance' (``stats`` of their final distances, m) and,
+    given ``orientation_threshold``, 'pose_failures' (``pose_failure_causes``)}.
     """
     m = per_episode
     success = np.asarray(m["success"], bool)
+    pose = np.asarray(m.get("pose_success", success), bool)
     start = np.asarray(m["initial_distance"], np.float64)
     bounds = [0.0, *edges, math.inf]
     if any(b <= a for a, b in zip(bounds, bounds[1:])):
@@ -198,11 +229,15 @@ def failure_breakdown(per_episode: dict[str, np.ndarray],
     bins = []
     for lo, hi in zip(bounds, bounds[1:]):
         inside = (start >= lo) & (start < hi)
-        n, k = int(inside.sum()), int(success[inside].sum())
+        n, k, kp = int(inside.sum()), int(success[inside].sum()), int(pose[inside].sum())
         bins.append({"from": lo, "to": None if math.isinf(hi) else hi, "episodes": n,
-                     "successes": k, "rate": k / n if n else None})
+                     "successes": k, "rate": k / n if n else None,
+                     "pose_successes": kp, "pose_rate": kp / n if n else None})
     failed = ~success
+    out = {} if orientation_threshold is None else {
+        "pose_failures": pose_failure_causes(m, orientation_threshold)}
     return {
+        **out,
         "by_start_distance": bins,
         "failures": int(failed.sum()),
         "tool_flipped": int((np.asarray(m["final_orientation_angle_deg"])[failed]
@@ -218,6 +253,8 @@ def aggregate(per_episode: dict[str, np.ndarray]) -> dict:
     return {
         "steps_to_arrival": stats(m["steps_to_arrival"]),
         "time_to_arrival": stats(m["time_to_arrival"]),
+        "time_to_pose": stats(m["time_to_pose"]),
+        "arrival_orientation_angle_deg": stats(m["arrival_orientation_angle_deg"]),
         "final_distance": stats(m["final_distance"]),
         "final_orientation_error": stats(m["final_orientation_error"]),
         "final_orientation_angle_deg": stats(m["final_orientation_angle_deg"]),

@@ -35,7 +35,7 @@ VERSION = 1
 OMPL_KIND = "ompl_sweep"
 TABLE_1_TRIALS = (10, 20, 40)
 # Settings that decide success; two reports compare only if they agree on them.
-JUDGING_FIELDS = ("control_dt", "episode_length", "arrive_threshold")
+JUDGING_FIELDS = ("control_dt", "episode_length", "arrive_threshold", "orientation_threshold")
 TARGET_TOLERANCE = 1e-4  # m; held-out targets agree to float32 rounding across backends
 
 
@@ -61,6 +61,8 @@ def build_report(evaluation: Evaluation, env_cfg: EnvConfig, trials: Sequence[in
     traj = evaluation.trajectory
     overall = success_summary(m["success"])
     by_trials = trial_summaries(m["success"], trials)
+    pose = success_summary(m["pose_success"])
+    pose_trials = trial_summaries(m["pose_success"], trials)
     rows = []
     targets = np.asarray(traj.target)
     start_q = np.asarray(traj.joint_angles[0])
@@ -80,10 +82,17 @@ def build_report(evaluation: Evaluation, env_cfg: EnvConfig, trials: Sequence[in
         "success_ci95": overall["ci95"],
         "trials": {k: v["rate"] for k, v in by_trials.items()},
         "trials_ci95": {k: v["ci95"] for k, v in by_trials.items()},
+        "pose_success_rate": pose["rate"],
+        "pose_successes": pose["successes"],
+        "pose_success_ci95": pose["ci95"],
+        "pose_trials": {k: v["rate"] for k, v in pose_trials.items()},
+        "pose_trials_ci95": {k: v["ci95"] for k, v in pose_trials.items()},
         "metrics": aggregate(m),
-        "failures": failure_breakdown(m),
+        "failures": failure_breakdown(m, orientation_threshold=env_cfg.orientation_threshold),
         "env": {"control_dt": env_cfg.control_dt, "episode_length": env_cfg.episode_length,
                 "arrive_threshold": env_cfg.arrive_threshold,
+                "orientation_threshold": env_cfg.orientation_threshold,
+                "success_rule": env_cfg.success_rule,
                 "actuated_joints": env_cfg.actuated_joints,
                 "allowable_low": env_cfg.allowable_low,
                 "allowable_high": env_cfg.allowable_high},
@@ -131,13 +140,20 @@ def text_summary(report: dict) -> str:
         f"rollout {report['timing']['rollout_s']:.1f} s, compile "
         f"{report['timing']['compile_s']:.1f} s ({report['timing']['backend']})",
         "",
-        f"success            {_rate_cell(report['success_rate'], report['success_ci95'])} %  "
+        f"pose success       "
+        f"{_rate_cell(report['pose_success_rate'], report['pose_success_ci95'])} %  "
+        f"({report['pose_successes']}/{report['num_targets']}: arrived with the tool down)",
+        f"arrival            {_rate_cell(report['success_rate'], report['success_ci95'])} %  "
         f"({report['successes']}/{report['num_targets']}, Wilson 95%)",
     ]
     for k, rate in report["trials"].items():
-        lines.append(f"  first {k:>4} trials  {_rate_cell(rate, report['trials_ci95'][k])} %")
+        lines.append(f"  first {k:>4} trials  pose "
+                     f"{_rate_cell(report['pose_trials'][k], report['pose_trials_ci95'][k])} %"
+                     f"  arrival {_rate_cell(rate, report['trials_ci95'][k])} %")
     lines += ["", f"{'':32}{'mean':>10}{'median':>10}{'p95':>10}{'max':>10}"]
     table = (("time to arrival (s)", "time_to_arrival", 1.0, ".2f"),
+             ("time to pose success (s)", "time_to_pose", 1.0, ".2f"),
+             ("tilt at arrival (deg)", "arrival_orientation_angle_deg", 1.0, ".2f"),
              ("steps to arrival", "steps_to_arrival", 1.0, ".0f"),
              ("final position error (mm)", "final_distance", 1e3, ".1f"),
              ("final orientation error (deg)", "final_orientation_angle_deg", 1.0, ".2f"),
@@ -163,7 +179,11 @@ def failure_lines(f: dict) -> list[str]:
         span = f"{b['from']:.1f}+ m" if b["to"] is None else f"{b['from']:.1f}-{b['to']:.1f} m"
         rate = "-" if b["rate"] is None else f"{100 * b['rate']:.1f}%"
         cells.append(f"{span} {rate} ({b['episodes']})")
-    lines = ["success by start distance: " + " | ".join(cells)]
+    lines = ["arrival by start distance: " + " | ".join(cells)]
+    if "pose_failures" in f:
+        c = f["pose_failures"]
+        lines.append(f"missed pose success: {c['tilted']} arrived tilted, {c['far']} far "
+                     f"(tool down), {c['both']} far and tilted")
     if f["failures"]:
         d = f["final_distance"]
         lines.append(f"{f['failures']} failures: {f['tool_flipped']} end with the tool flipped "
@@ -241,6 +261,8 @@ class MethodRow:
     num_targets: int
     success_rate: float
     trials: dict[str, float | None]
+    pose_success_rate: float | None = None
+    pose_trials: dict[str, float | None] = dataclasses.field(default_factory=dict)
     time_to_arrival: float | None = None   # medians
     jerk_rms: float | None = None
     jerk_max: float | None = None
@@ -260,22 +282,32 @@ def _stat(summary: dict, key: str, q: str) -> float | None:
     return value.get(q) if isinstance(value, dict) else None
 
 
-def _trials_from_rows(rows: list[dict], trials: Sequence[str]) -> dict[str, float | None]:
+def _trials_from_rows(rows: list[dict], trials: Sequence[str],
+                      key: str = "success") -> dict[str, float | None]:
     ordered = sorted((r for r in rows if isinstance(r.get("index"), int)),
                      key=lambda r: r["index"])
-    success = [bool(r.get("success")) for r in ordered]
+    if any(key not in r for r in ordered):
+        return {}
+    success = [bool(r.get(key)) for r in ordered]
     return {k: (float(np.mean(success[: int(k)])) if len(success) >= int(k) else None)
             for k in trials}
 
 
 def _summary_row(label: str, summary: dict, rows: list[dict], num_targets: int,
                  trials: Sequence[str]) -> MethodRow:
-    """A MethodRow from an aggregate ``summary`` (either report's), filling gaps from rows."""
+    """A MethodRow from an aggregate ``summary`` (either report's), filling gaps from rows.
+
+    A report written before pose success was measured has None in the pose columns.
+    """
     from_rows = _trials_from_rows(rows, trials) if rows else {}
+    pose_rows = _trials_from_rows(rows, trials, "pose_success") if rows else {}
     have = summary.get("trials") or {}
+    have_pose = summary.get("pose_trials") or {}
     row = MethodRow(label=label, num_targets=num_targets,
                     success_rate=summary["success_rate"],
-                    trials={k: have.get(k, from_rows.get(k)) for k in trials})
+                    trials={k: have.get(k, from_rows.get(k)) for k in trials},
+                    pose_success_rate=summary.get("pose_success_rate"),
+                    pose_trials={k: have_pose.get(k, pose_rows.get(k)) for k in trials})
     for key in ("time_to_arrival", "jerk_rms", "jerk_max", "ee_path_length"):
         value = _stat(summary, key, "median")
         setattr(row, key, value if value is not None else _median_of(rows, key))
@@ -315,7 +347,9 @@ def eval_row(report: dict, trials: Sequence[str]) -> MethodRow:
     step = report.get("step")
     label = str(report.get("algo", "?")).upper() + (f" ({step:,} env steps)" if step else "")
     summary = {**report.get("metrics", {}), "success_rate": report["success_rate"],
-               "trials": report.get("trials", {})}
+               "trials": report.get("trials", {}),
+               "pose_success_rate": report.get("pose_success_rate"),
+               "pose_trials": report.get("pose_trials", {})}
     return _summary_row(label, summary, report.get("rows") or [], report["num_targets"], trials)
 
 
@@ -343,12 +377,20 @@ def markdown_comparison(report: dict, ompl: Sequence[dict] = (),
     methods = [row for blob in ompl for row in ompl_rows(blob, trials)]
     methods += [eval_row(r, trials) for r in (report, *extra)]
     head = ["Method", *(f"{k} trials" for k in trials), f"{n} targets"]
-    lines = [f"Success rate (%) on the held-out set (seed {report['seed']}; Wilson 95% "
-             f"intervals in brackets)", "", _md_row(head), _md_row(["---"] * len(head))]
-    for row in methods:
-        cells = [_rate_with_interval(row.trials.get(k), int(k)) for k in trials]
-        lines.append(_md_row([row.label, *cells,
-                              _rate_with_interval(row.success_rate, row.num_targets)]))
+    lines = []
+    for title, rate_of, trials_of in (
+            ("Pose success (arrival with the tool within o_th of down)",
+             lambda r: r.pose_success_rate, lambda r: r.pose_trials),
+            ("Arrival (within r_ah of the target, any orientation)",
+             lambda r: r.success_rate, lambda r: r.trials)):
+        lines += [f"{title}, % on the held-out set (seed {report['seed']}; Wilson 95% "
+                  f"intervals in brackets)", "", _md_row(head), _md_row(["---"] * len(head))]
+        for row in methods:
+            cells = [_rate_with_interval(trials_of(row).get(k), int(k)) for k in trials]
+            lines.append(_md_row([row.label, *cells,
+                                  _rate_with_interval(rate_of(row), row.num_targets)]))
+        lines.append("")
+    lines.pop()
     head = ["Method", "arrival time (s)", "jerk RMS (rad/s^3)", "jerk max (rad/s^3)",
             "EE path (m)", "episodes outside allowable", "max limit excess (rad)",
             "hard-stop activations"]

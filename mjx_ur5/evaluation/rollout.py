@@ -1,7 +1,8 @@
 """Batched deterministic rollouts of a policy on fixed episodes (held-out target sets).
 
-Each episode runs until it terminates (arrival) or truncates (time limit); after that its state
-is frozen, so per-step records past the end repeat the last state and ``alive`` is 0 there.
+Each episode runs until it terminates (success under the env's ``success_rule``) or truncates
+(time limit); after that its state is frozen, so per-step records past the end repeat the last
+state and ``alive`` is 0 there. Arrival and pose success are both recorded, whatever the rule.
 """
 
 from __future__ import annotations
@@ -25,8 +26,11 @@ class Trajectory:
     orientation_error: jnp.ndarray  # (T + 1, B) |o_e - o_d|
     reward: jnp.ndarray             # (T, B) reward of each step (0 once ended)
     alive: jnp.ndarray              # (T, B) 1 while the episode was still running at step t
-    success: jnp.ndarray            # (B,) 1 if the episode arrived
-    steps: jnp.ndarray              # (B,) control steps taken (arrival step, or T)
+    success: jnp.ndarray            # (B,) 1 if the end effector arrived (d_c < r_ah) at a step
+    pose_success: jnp.ndarray       # (B,) 1 if it arrived with the tool down (within o_th)
+    arrival_steps: jnp.ndarray      # (B,) first step of arrival (T + 1 if none)
+    pose_steps: jnp.ndarray         # (B,) first step of pose success (T + 1 if none)
+    steps: jnp.ndarray              # (B,) control steps taken (the success step, or T)
     limit_stops: jnp.ndarray        # (B,) hard-stop activations over the episode
     target: jnp.ndarray             # (B, 3)
 
@@ -51,24 +55,35 @@ def rollout(env: UR5Reach, policy: Callable[[jnp.ndarray], jnp.ndarray],
             new, state)
         reward = jnp.where(keep, new.reward, 0.0)
         stops = jnp.where(keep, new.metrics["limit_stops"], 0.0)
-        out = (*record(state), reward, alive, stops, new.metrics["success"] * alive)
+        out = (*record(state), reward, alive, stops, new.metrics["arrived"] * alive,
+               new.metrics["pose_success"] * alive)
         alive = alive * (1.0 - new.done)
         return (state, alive), out
 
-    (_, _), (q, ee, dist, orient, reward, alive, stops, arrived) = jax.lax.scan(
-        body, (state0, jnp.ones(batch)), None, length=env.cfg.episode_length)
+    length = env.cfg.episode_length
+    (_, _), (q, ee, dist, orient, reward, alive, stops, arrived, pose) = jax.lax.scan(
+        body, (state0, jnp.ones(batch)), None, length=length)
     q0, ee0, d0, o0 = record(state0)
     cat = lambda first, rest: jnp.concatenate([first[None], rest], axis=0)  # noqa: E731
     return Trajectory(
         joint_angles=cat(q0, q), end_effector=cat(ee0, ee), distance=cat(d0, dist),
         orientation_error=cat(o0, orient), reward=reward, alive=alive,
-        success=arrived.max(0), steps=alive.sum(0), limit_stops=stops.sum(0),
+        success=arrived.max(0), pose_success=pose.max(0),
+        arrival_steps=_first_step(arrived, length), pose_steps=_first_step(pose, length),
+        steps=alive.sum(0), limit_stops=stops.sum(0),
         target=state0.pipeline_state.mocap_pos[:, 0])
 
 
+def _first_step(flags: jnp.ndarray, length: int) -> jnp.ndarray:
+    """Step (1-based) of the first 1 in each column of ``flags`` (T, B); T + 1 where none."""
+    hit = flags > 0.5
+    return jnp.where(hit.any(0), jnp.argmax(hit, axis=0) + 1, length + 1).astype(jnp.int32)
+
+
 def summarize(traj: Trajectory) -> dict[str, jnp.ndarray]:
-    """Scalar summary used during training: success rate, final distance, episode return."""
+    """Scalar summary used during training: arrival and pose success rates, final distance,
+    episode return."""
     final = jnp.take_along_axis(traj.distance, traj.steps[None].astype(jnp.int32), axis=0)[0]
-    return {"success_rate": traj.success.mean(), "final_distance": final.mean(),
-            "return": traj.reward.sum(0).mean(), "steps": traj.steps.mean(),
-            "limit_stops": traj.limit_stops.sum()}
+    return {"success_rate": traj.success.mean(), "pose_success_rate": traj.pose_success.mean(),
+            "final_distance": final.mean(), "return": traj.reward.sum(0).mean(),
+            "steps": traj.steps.mean(), "limit_stops": traj.limit_stops.sum()}

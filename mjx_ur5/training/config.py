@@ -12,7 +12,10 @@ from mjx_ur5.env.config import EnvConfig
 from mjx_ur5.learner.agent import LearnerConfig
 
 CONFIG_KIND = "mjx_ur5.run_config"
-CONFIG_VERSION = 1
+CONFIG_VERSION = 2
+# Env settings added in version 2, with the values that rebuild a version-1 run's env as it
+# trained (success on arrival alone, the paper's r_o).
+V1_ENV = {"success_rule": "arrive", "orientation_penalty": 0.0}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -136,11 +139,12 @@ class RunConfig:
         if not isinstance(blob, dict) or blob.get("kind") != CONFIG_KIND:
             raise ValueError("not an mjx_ur5 run configuration (missing kind "
                              f"{CONFIG_KIND!r}); was this checkpoint written by mjx_ur5?")
-        if blob.get("version") != CONFIG_VERSION:
-            raise ValueError(f"run configuration version {blob.get('version')} is not "
-                             f"supported (expected {CONFIG_VERSION})")
-        return cls(env=_build(EnvConfig, blob["env"]), learner=_build(LearnerConfig,
-                                                                      blob["learner"]),
+        version = blob.get("version")
+        if version not in (1, CONFIG_VERSION):
+            raise ValueError(f"run configuration version {version} is not "
+                             f"supported (expected 1 or {CONFIG_VERSION})")
+        env = blob["env"] if version == CONFIG_VERSION else {**V1_ENV, **blob["env"]}
+        return cls(env=_build(EnvConfig, env), learner=_build(LearnerConfig, blob["learner"]),
                    train=_build(TrainConfig, blob["train"]))
 
     def dumps(self) -> str:
@@ -183,8 +187,32 @@ GPU_DEFAULTS: dict[str, dict[str, Any]] = {
               "exploration_noise": 0.02, "exploration_noise_max": 0.4, "policy_average": 0.2},
     "learner": {},
 }
+# Algorithm 1 as the paper states it: one env, one update of batch 512 after every env step,
+# the one-step target, N = 215 episodes of T = 200 steps (43,000 env steps), the paper's reward
+# (success on arrival, eq. 3's r_o). Where the paper is silent, DDPG's published defaults
+# (Lillicrap et al. 2016): Adam 1e-4 (actor) and 1e-3 (critic), tau 0.001, gamma 0.99, layers
+# of 400 and 300 units (a third of 300, as the paper has three), exploration noise of std 0.2
+# (their Ornstein-Uhlenbeck sigma, Gaussian here), replay 1e6, no observation normalisation.
+PAPER_PRESET: dict[str, dict[str, Any]] = {
+    "env": {"success_rule": "arrive", "orientation_penalty": 0.0},
+    "train": {"num_envs": 1, "steps_per_iteration": 1, "updates_per_step": 1.0,
+              "batch_size": 512, "learning_starts": 512, "total_env_steps": 43_000,
+              "buffer_size": 1_000_000, "exploration_noise": 0.2, "policy_average": 0.0,
+              "normalize_observations": False, "eval_every": 4_300,
+              "checkpoint_every": 21_500, "num_eval_targets": 1000},
+    "learner": {"algo": "ddpg", "n_step": 1, "gamma": 0.99, "tau": 0.001, "actor_lr": 1e-4,
+                "critic_lr": 1e-3, "actor_hidden": (400, 300, 300),
+                "critic_hidden": (400, 300, 300)},
+}
+PRESETS = {"cpu": CPU_DEFAULTS, "gpu": GPU_DEFAULTS, "paper": PAPER_PRESET}
 
 
-def backend_defaults(backend: str) -> dict[str, dict[str, Any]]:
-    """Overrides of the dataclass defaults for ``backend`` ('cpu', 'gpu', 'cuda', 'tpu')."""
-    return CPU_DEFAULTS if backend == "cpu" else GPU_DEFAULTS
+def default_preset(backend: str) -> str:
+    """The preset a run on ``backend`` ('cpu', 'gpu', 'cuda', 'tpu') gets by default."""
+    return "cpu" if backend == "cpu" else "gpu"
+
+
+def backend_defaults(name: str) -> dict[str, dict[str, Any]]:
+    """The overrides of the preset ``name`` ('cpu', 'gpu', 'paper'), or of the default preset
+    of the backend ``name`` ('cuda', 'tpu', ...)."""
+    return PRESETS.get(name) or PRESETS[default_preset(name)]

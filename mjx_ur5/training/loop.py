@@ -132,6 +132,8 @@ def make_iteration(env: UR5Reach, cfg: RunConfig) -> Callable[[TrainState], tupl
             "reward": nxt.reward.mean(),
             "episodes": nxt.done.sum(),
             "successes": nxt.info["terminated"].sum(),
+            "arrivals": (nxt.metrics["arrived"] * nxt.done).sum(),
+            "pose_successes": (nxt.metrics["pose_success"] * nxt.done).sum(),
             "return_sum": (ret * nxt.done).sum(),
             "return_sq_sum": (ret**2 * nxt.done).sum(),
             "limit_stops": nxt.metrics["limit_stops"].sum(),

@@ -12,8 +12,9 @@ METRICS_CSV = "metrics.csv"
 COLUMNS = (
     "env_steps", "updates", "wall_seconds", "env_steps_per_second", "updates_per_second",
     "reward_mean", "reward_std", "episode_return_mean", "episode_return_std", "episodes",
-    "train_success_rate", "q_mean", "q_std", "critic_loss", "actor_loss", "limit_stops",
-    "limit_violations", "eval_success_rate", "eval_final_distance",
+    "train_success_rate", "train_arrival_rate", "train_pose_success_rate", "q_mean", "q_std",
+    "critic_loss", "actor_loss", "limit_stops", "limit_violations", "eval_success_rate",
+    "eval_pose_success_rate", "eval_final_distance",
 )
 
 
@@ -77,7 +78,7 @@ def plot_curves(run_dir: Path) -> list[Path]:
     panels = (
         ("reward.png", "episode_return_mean", "episode_return_std", "average episode reward"),
         ("q_value.png", "q_mean", "q_std", "average Q value"),
-        ("success.png", "eval_success_rate", None, "held-out success rate"),
+        ("success.png", "eval_pose_success_rate", None, "held-out success rate"),
     )
     for name, mean_key, std_key, label in panels:
         x, y = m["env_steps"], m[mean_key]
@@ -85,7 +86,13 @@ def plot_curves(run_dir: Path) -> list[Path]:
         if not keep.any():
             continue
         fig, ax = plt.subplots(figsize=(6, 3.6), dpi=120)
-        ax.plot(x[keep], y[keep], color="tab:blue")
+        ax.plot(x[keep], y[keep], color="tab:blue",
+                label="pose success" if name == "success.png" else None)
+        if name == "success.png":
+            arrival = np.isfinite(m["eval_success_rate"])
+            ax.plot(x[arrival], m["eval_success_rate"][arrival], color="tab:orange",
+                    label="arrival")
+            ax.legend()
         if std_key is not None:
             s = np.nan_to_num(m[std_key][keep])
             ax.fill_between(x[keep], y[keep] - s, y[keep] + s, color="tab:blue", alpha=0.25)

@@ -38,7 +38,8 @@ class TrainResult:
     run_dir: Path
     checkpoint: Path
     env_steps: int
-    eval_success_rate: float
+    eval_success_rate: float       # arrival on the held-out targets
+    eval_pose_success_rate: float  # arrival with the tool down
     num_eval_targets: int
     wall_seconds: float     # from before compilation to the end
     # Until the iteration is compiled, the initial state built and the metrics log open.
@@ -152,7 +153,8 @@ def _loop(cfg, state, iteration, evaluator_future, checkpointer, metrics_log, ru
 
     bar = _progress(tc, done_iters * per_iter)
     window: list[dict] = []
-    last_eval = {"success_rate": math.nan, "final_distance": math.nan}
+    last_eval = {"success_rate": math.nan, "pose_success_rate": math.nan,
+                 "final_distance": math.nan}
     totals = {"limit_violations": 0, "limit_stops": 0}
     t_window = time.time()
     prev_updates = int(state.learner.updates)  # a fresh run: waits for the init program
@@ -195,6 +197,7 @@ def _loop(cfg, state, iteration, evaluator_future, checkpointer, metrics_log, ru
                     bar.set_postfix(sps=f"{row['env_steps_per_second']:.3g}",
                                     reward=f"{row['reward_mean']:.4f}",
                                     success=f"{row['train_success_rate']:.2f}",
+                                    pose=f"{float(last_eval['pose_success_rate']):.2f}",
                                     eval=f"{float(last_eval['success_rate']):.2f}")
                 window, t_window = [], now
             if done_iters % ckpt_every == 0 or final:
@@ -217,6 +220,7 @@ def _loop(cfg, state, iteration, evaluator_future, checkpointer, metrics_log, ru
     result = TrainResult(
         run_dir=run_dir, checkpoint=checkpointer.directory / str(step), env_steps=step,
         eval_success_rate=float(last_eval["success_rate"]),
+        eval_pose_success_rate=float(last_eval["pose_success_rate"]),
         num_eval_targets=tc.num_eval_targets, wall_seconds=time.time() - t_start,
         compile_seconds=compile_seconds, limit_violations=totals["limit_violations"],
         limit_stops=totals["limit_stops"], setup_seconds=setup_s,
@@ -246,6 +250,8 @@ def _row(window, env_steps, wall, window_seconds, per_iter, prev_updates, last_e
         "episode_return_std": math.sqrt(max(ret_var, 0.0)) if episodes else math.nan,
         "episodes": int(episodes),
         "train_success_rate": stack["successes"].sum() / max(episodes, 1),
+        "train_arrival_rate": stack["arrivals"].sum() / max(episodes, 1),
+        "train_pose_success_rate": stack["pose_successes"].sum() / max(episodes, 1),
         "q_mean": mean_if("q_mean"),
         "q_std": mean_if("q_std"),
         "critic_loss": mean_if("critic_loss"),
@@ -253,6 +259,7 @@ def _row(window, env_steps, wall, window_seconds, per_iter, prev_updates, last_e
         "limit_stops": int(stack["limit_stops"].sum()),
         "limit_violations": int(stack["limit_violations"].sum()),
         "eval_success_rate": float(last_eval["success_rate"]) if with_eval else "",
+        "eval_pose_success_rate": float(last_eval["pose_success_rate"]) if with_eval else "",
         "eval_final_distance": float(last_eval["final_distance"]) if with_eval else "",
     }
 
