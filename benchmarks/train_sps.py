@@ -26,9 +26,9 @@ from pathlib import Path
 import jax
 
 import mjx_ur5  # noqa: F401  (XLA flag before JAX starts)
+from mjx_ur5.config import RunConfig, TrainConfig
 from mjx_ur5.env.reach import make_env
 from mjx_ur5.learner.agent import LearnerConfig
-from mjx_ur5.training.config import RunConfig, TrainConfig
 from mjx_ur5.training.loop import init_train_state, make_iteration
 
 if __package__ in (None, ""):   # run as `python benchmarks/train_sps.py`: the repo root on the path

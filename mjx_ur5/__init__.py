@@ -3,7 +3,8 @@
 Layout (one folder per part):
   env/          the UR5 reach environment on MJX (Brax interface), targets, wrappers
   learner/      Flax networks, DDPG and TD3 losses and updates, replay buffer, normaliser
-  training/     the fused jit'd training loop, configs, run directory, logging, plots
+  config.py     the run configuration (env + learner + train), presets, backend defaults
+  training/     the fused jit'd training loop, run directory, logging, plots
   checkpoints/  Orbax save / restore of the whole training state and its config
   evaluation/   batched evaluation of a checkpoint, metrics, reports, rendering
   baselines/    the OMPL planning baseline swept over the same targets

@@ -2,7 +2,7 @@
 
 Every field of EnvConfig, LearnerConfig and TrainConfig becomes a flag ``--field-name`` whose
 help text is the field's docstring. Defaults depend on the JAX backend found (CPU or GPU,
-``training.config.backend_defaults``) and any flag overrides them.
+``mjx_ur5.config.backend_defaults``) and any flag overrides them.
 """
 
 from __future__ import annotations
@@ -15,9 +15,9 @@ import textwrap
 import typing
 from typing import Any
 
+from mjx_ur5.config import RunConfig, TrainConfig, backend_defaults
 from mjx_ur5.env.config import EnvConfig
 from mjx_ur5.learner.agent import LearnerConfig
-from mjx_ur5.training.config import RunConfig, TrainConfig, backend_defaults
 
 SECTIONS = (("env", EnvConfig), ("learner", LearnerConfig), ("train", TrainConfig))
 

@@ -28,9 +28,9 @@ from mjx_ur5.checkpoints import (
     read_config,
     unflatten,
 )
+from mjx_ur5.config import CONFIG_KIND, RunConfig, TrainConfig
 from mjx_ur5.env import EnvConfig
 from mjx_ur5.learner.agent import LearnerConfig
-from mjx_ur5.training.config import CONFIG_KIND, RunConfig, TrainConfig
 from mjx_ur5.training.main import main
 from mjx_ur5.training.run import train
 

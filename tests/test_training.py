@@ -32,9 +32,9 @@ from jax.experimental.compilation_cache import compilation_cache
 
 from mjx_ur5.checkpoints import Checkpointer, abstract, read_config
 from mjx_ur5.cli import SECTIONS, build_parser, config_from_args, field_docs
+from mjx_ur5.config import RunConfig
 from mjx_ur5.env import OBS_SLICES, make_env
 from mjx_ur5.training import run as run_module
-from mjx_ur5.training.config import RunConfig
 from mjx_ur5.training.loop import init_train_state, make_iteration, plan_train_state
 from mjx_ur5.training.main import main
 from mjx_ur5.training.run import TrainingDiverged, train
@@ -459,7 +459,7 @@ def test_policy_average_moves_by_its_rate():
 def test_policy_average_horizon_in_env_steps():
     """1 / rate iterations of num_envs x K env steps: the CPU preset's 0.005 at 64 envs x 16
     spans 204,800 env steps; 0.01 at 4,096 x 16, 6,553,600."""
-    from mjx_ur5.training.config import TrainConfig
+    from mjx_ur5.config import TrainConfig
     assert TrainConfig(num_envs=64, policy_average=0.005).policy_average_horizon == \
         pytest.approx(204_800)
     assert TrainConfig(num_envs=4096, policy_average=0.01).policy_average_horizon == \

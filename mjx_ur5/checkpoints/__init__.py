@@ -17,7 +17,7 @@ from typing import Any
 import jax
 import orbax.checkpoint as ocp
 
-from mjx_ur5.training.config import RunConfig
+from mjx_ur5.config import RunConfig
 
 CHECKPOINT_DIRNAME = "checkpoints"
 ITEMS = ("state", "policy", "config")

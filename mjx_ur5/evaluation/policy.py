@@ -14,9 +14,9 @@ from mjx_ur5.checkpoints import (
     locate,
     read_config,
 )
+from mjx_ur5.config import RunConfig
 from mjx_ur5.env.reach import OBS_SIZE
 from mjx_ur5.learner import Normalizer, init_learner
-from mjx_ur5.training.config import RunConfig
 
 
 @dataclasses.dataclass(frozen=True)

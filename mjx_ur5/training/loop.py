@@ -15,6 +15,7 @@ import jax
 import jax.numpy as jnp
 from brax.envs.base import State
 
+from mjx_ur5.config import RunConfig
 from mjx_ur5.env.reach import UR5Reach
 from mjx_ur5.env.wrappers import AutoResetVmap
 from mjx_ur5.learner.agent import LearnerConfig, LearnerState, finite, init_learner, update
@@ -22,7 +23,6 @@ from mjx_ur5.learner.agent import policy_action as _policy_action
 from mjx_ur5.learner.normalizer import Normalizer
 from mjx_ur5.learner.replay import ReplayBuffer, Transition
 from mjx_ur5.learner.returns import n_step_transitions
-from mjx_ur5.training.config import RunConfig
 
 
 @flax.struct.dataclass

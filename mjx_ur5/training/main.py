@@ -9,7 +9,7 @@ import jax
 from mjx_ur5._xla import add_compile_cache_flag, apply_compile_cache
 from mjx_ur5.checkpoints import CheckpointError, locate, read_config
 from mjx_ur5.cli import build_parser, config_from_args
-from mjx_ur5.training.config import PRESETS, default_preset
+from mjx_ur5.config import PRESETS, default_preset
 from mjx_ur5.training.run import TrainingDiverged, train
 
 

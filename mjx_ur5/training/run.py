@@ -16,10 +16,10 @@ import jax
 import numpy as np
 
 from mjx_ur5.checkpoints import Checkpointer, CheckpointError, locate, read_config
+from mjx_ur5.config import RunConfig
 from mjx_ur5.env.reach import make_env
 from mjx_ur5.env.targets import target_set_keys
 from mjx_ur5.evaluation.rollout import rollout, summarize
-from mjx_ur5.training.config import RunConfig
 from mjx_ur5.training.loop import TrainState, make_iteration, plan_train_state, policy_fn
 from mjx_ur5.training.records import MetricsLog, plot_curves
 

@@ -1,4 +1,8 @@
-"""Training configuration, backend-dependent defaults, and the full run configuration."""
+"""Training configuration, backend-dependent defaults, and the full run configuration.
+
+``RunConfig`` (env + learner + train) is what a checkpoint saves and what training,
+checkpoints and evaluation all read, so it sits below all three.
+"""
 
 from __future__ import annotations
 
