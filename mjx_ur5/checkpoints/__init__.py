@@ -18,6 +18,7 @@ import jax
 import orbax.checkpoint as ocp
 
 from mjx_ur5.config import RunConfig
+from mjx_ur5.messages import first_line
 
 CHECKPOINT_DIRNAME = "checkpoints"
 ITEMS = ("state", "policy", "config")
@@ -77,7 +78,7 @@ class Checkpointer:
                 policy=ocp.args.StandardRestore(flatten(abstract_policy))))
         except (ValueError, KeyError, FileNotFoundError) as err:
             raise CheckpointError(f"checkpoint {self.directory / str(step)} does not match "
-                                  f"its own configuration ({_first_line(err)})") from err
+                                  f"its own configuration ({first_line(err)})") from err
         return unflatten(abstract_policy, restored["policy"])
 
     def _step(self, step: int | None) -> int:
@@ -182,19 +183,13 @@ def abstract(tree: Any) -> Any:
     return jax.tree.map(ocp.utils.to_shape_dtype_struct, tree)
 
 
-def _first_line(err: Exception) -> str:
-    """The first line of an Orbax error (the rest lists every leaf of the tree)."""
-    text = str(err).strip()
-    return text.splitlines()[0].rstrip(":") if text else type(err).__name__
-
-
 def _mismatch(item_dir: Path, template: Any, err: Exception) -> str:
     """Which top-level fields the saved tree lacks or has beyond ``template``; Orbax's first
     line when the trees have the same entries (a shape or dtype differs) or cannot be read."""
     try:
         saved = set(ocp.StandardCheckpointer().metadata(item_dir).item_metadata.tree)
     except Exception:  # noqa: BLE001 (unreadable metadata: fall back to Orbax's message)
-        return _first_line(err)
+        return first_line(err)
     wanted = set(flatten(template))
 
     def fields(keys: set[str]) -> str:
@@ -203,4 +198,4 @@ def _mismatch(item_dir: Path, template: Any, err: Exception) -> str:
 
     parts = [f"it lacks {fields(wanted - saved)}" if wanted - saved else "",
              f"it has {fields(saved - wanted)} beyond this run's" if saved - wanted else ""]
-    return "; ".join(part for part in parts if part) or _first_line(err)
+    return "; ".join(part for part in parts if part) or first_line(err)

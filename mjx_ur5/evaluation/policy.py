@@ -17,6 +17,7 @@ from mjx_ur5.checkpoints import (
 from mjx_ur5.config import RunConfig
 from mjx_ur5.env.reach import OBS_SIZE
 from mjx_ur5.learner import Normalizer, init_learner
+from mjx_ur5.messages import first_line
 
 
 @dataclasses.dataclass(frozen=True)
@@ -76,15 +77,10 @@ def load_policy(path: str | Path) -> CheckpointPolicy:
         raise
     except Exception as err:  # Orbax raises many types for foreign or torn checkpoints
         raise CheckpointError(f"cannot restore the policy of {step_dir}: "
-                              f"{type(err).__name__}: {_first_line(err)}") from err
+                              f"{first_line(err, typed=True)}") from err
     finally:
         # An unclosed manager's background threads fail noisily at interpreter exit.
         checkpointer.close()
     return CheckpointPolicy(config=cfg, run_dir=run_dir, step=step,
                             actor_params=restored["actor_params"],
                             normalizer=restored["normalizer"])
-
-
-def _first_line(err: Exception) -> str:
-    text = str(err).strip()
-    return text.splitlines()[0] if text else "(no message)"

@@ -25,6 +25,7 @@ import mujoco
 import numpy as np
 
 from mjx_ur5.env.config import EnvConfig, scene_path
+from mjx_ur5.messages import first_line
 
 DEFAULT_GL = "egl"
 CAMERA = "overview"
@@ -124,8 +125,8 @@ class Replayer:
             self.renderer = mujoco.Renderer(self.model, height=size[1], width=size[0])
         except Exception as err:  # MuJoCo raises FatalError, ImportError or others per backend
             raise RenderError(f"no OpenGL context (MUJOCO_GL="
-                              f"{os.environ.get('MUJOCO_GL', '')!r}): {_one_line(err)}; "
-                              f"{INSTALL_HINT}") from err
+                              f"{os.environ.get('MUJOCO_GL', '')!r}): "
+                              f"{first_line(err, typed=True)}; {INSTALL_HINT}") from err
 
     def frame(self, joint_angles: np.ndarray, target: np.ndarray) -> np.ndarray:
         """RGB picture (height, width, 3) of the arm at ``joint_angles`` reaching ``target``."""
@@ -303,16 +304,11 @@ def _child_main(tmp: Path, out_dir: Path) -> int:
     try:
         written = render_clips(env_cfg, clips, out_dir)
     except (RenderError, OSError) as err:
-        print(_one_line(err), file=sys.stderr)
+        print(first_line(err, typed=True), file=sys.stderr)
         return 1
     # A file, not stdout: importing MuJoCo's MJX prints there.
     (tmp / "written.json").write_text(json.dumps([str(p) for p in written]))
     return 0
-
-
-def _one_line(err: BaseException) -> str:
-    text = str(err).strip()
-    return f"{type(err).__name__}: {text.splitlines()[0]}" if text else type(err).__name__
 
 
 def _last_line(text: str) -> str:

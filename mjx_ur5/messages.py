@@ -1,0 +1,16 @@
+"""Error messages shown to a user: the first line of a library's exception."""
+
+from __future__ import annotations
+
+
+def first_line(err: BaseException, typed: bool = False) -> str:
+    """The first line of ``err``'s message, without a trailing colon (Orbax's errors go on to
+    list every leaf of a tree); ``typed`` puts the exception's type name in front.
+
+    A message-less exception gives its type name alone.
+    """
+    text = str(err).strip()
+    line = text.splitlines()[0].rstrip(":") if text else ""
+    if not line:
+        return type(err).__name__
+    return f"{type(err).__name__}: {line}" if typed else line
