@@ -16,7 +16,7 @@ from mjx_ur5.env.targets import target_set_keys
 from mjx_ur5.evaluation.metrics import episode_metrics
 from mjx_ur5.evaluation.policy import CheckpointPolicy
 from mjx_ur5.evaluation.rollout import Trajectory, rollout
-from mjx_ur5.training.loop import policy_fn
+from mjx_ur5.learner.agent import policy_fn
 
 # act(params, obs (B, 17)) -> actions (B, n_actuated) in [-1, 1]
 Actor = Callable[[Any, jax.Array], jax.Array]

@@ -5,10 +5,11 @@ from mjx_ur5.learner.agent import (
     LearnerState,
     init_learner,
     policy_action,
+    policy_fn,
     update,
 )
 from mjx_ur5.learner.normalizer import Normalizer
 from mjx_ur5.learner.replay import ReplayBuffer, Transition
 
 __all__ = ["LearnerConfig", "LearnerState", "Normalizer", "ReplayBuffer", "Transition",
-           "init_learner", "policy_action", "update"]
+           "init_learner", "policy_action", "policy_fn", "update"]

@@ -13,6 +13,7 @@ of 1. With ``n`` critics Q_1..Q_n, target networks phi', Q'_i:
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Callable
 
 import flax.struct
 import jax
@@ -136,6 +137,12 @@ def policy_action(cfg: LearnerConfig, actor_params: dict, obs: jnp.ndarray,
     """Deterministic action phi(s) in [-1, 1] for (already normalised) ``obs`` (..., obs)."""
     actor, _ = _networks(cfg, action_size)
     return actor.apply(actor_params, obs)
+
+
+def policy_fn(cfg: LearnerConfig, actor_params: dict, normalizer: Normalizer,
+              action_size: int) -> Callable[[jnp.ndarray], jnp.ndarray]:
+    """The deterministic policy on raw observations (normalisation included)."""
+    return lambda obs: policy_action(cfg, actor_params, normalizer.apply(obs), action_size)
 
 
 def q_values(cfg: LearnerConfig, critic_params: dict, obs: jnp.ndarray,

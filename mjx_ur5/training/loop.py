@@ -18,7 +18,7 @@ from brax.envs.base import State
 from mjx_ur5.config import RunConfig
 from mjx_ur5.env.reach import UR5Reach
 from mjx_ur5.env.wrappers import AutoResetVmap
-from mjx_ur5.learner.agent import LearnerConfig, LearnerState, finite, init_learner, update
+from mjx_ur5.learner.agent import LearnerState, finite, init_learner, update
 from mjx_ur5.learner.agent import policy_action as _policy_action
 from mjx_ur5.learner.normalizer import Normalizer
 from mjx_ur5.learner.replay import ReplayBuffer, Transition
@@ -97,12 +97,6 @@ def _init_train_state(env: UR5Reach, cfg: RunConfig, key: jax.Array) -> TrainSta
         env_steps=jnp.zeros((), jnp.int32),
         iteration=jnp.zeros((), jnp.int32),
     )
-
-
-def policy_fn(cfg: LearnerConfig, actor_params: dict, normalizer: Normalizer,
-              action_size: int) -> Callable[[jnp.ndarray], jnp.ndarray]:
-    """The deterministic policy on raw observations (normalisation included)."""
-    return lambda obs: _policy_action(cfg, actor_params, normalizer.apply(obs), action_size)
 
 
 def make_iteration(env: UR5Reach, cfg: RunConfig) -> Callable[[TrainState], tuple]:

@@ -20,7 +20,8 @@ from mjx_ur5.config import RunConfig
 from mjx_ur5.env.reach import make_env
 from mjx_ur5.env.targets import target_set_keys
 from mjx_ur5.evaluation.rollout import rollout, summarize
-from mjx_ur5.training.loop import TrainState, make_iteration, plan_train_state, policy_fn
+from mjx_ur5.learner.agent import policy_fn
+from mjx_ur5.training.loop import TrainState, make_iteration, plan_train_state
 from mjx_ur5.training.records import MetricsLog, plot_curves
 
 # Fields that may differ between a run and its resumption; all others must match.
