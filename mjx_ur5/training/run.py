@@ -10,6 +10,7 @@ import dataclasses
 import json
 import math
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 import jax
@@ -53,6 +54,8 @@ class TrainResult:
     # metrics fetched).
     setup_seconds: float = 0.0
     first_iteration_seconds: float = 0.0
+    started_at: float = 0.0  # time.time() at the start of wall_seconds (metrics' wall_seconds)
+    stopped_by: str = "budget"  # 'budget' (total_env_steps), 'time_limit' or 'stop_when'
 
 
 def policy_tree(state: TrainState) -> dict:
@@ -86,8 +89,14 @@ def _check_resumable(saved: RunConfig, cfg: RunConfig) -> None:
                 f"those flags to resume as saved")
 
 
-def train(cfg: RunConfig, log=print) -> TrainResult:
-    """Train per ``cfg``; returns where the final checkpoint is and its held-out success."""
+def train(cfg: RunConfig, log=print,
+          stop_when: Callable[[dict], bool] | None = None) -> TrainResult:
+    """Train per ``cfg``; returns where the final checkpoint is and its held-out success.
+
+    ``stop_when``, if given, sees each held-out evaluation's summary (``summarize``: success
+    and pose success rates, ...) and ends the run there, with a checkpoint, when it returns
+    True (a benchmark's "train until 99%").
+    """
     tc = cfg.train
     run_dir = Path(tc.run_dir) if tc.run_dir else default_run_dir(cfg)
     if tc.resume:
@@ -132,7 +141,7 @@ def train(cfg: RunConfig, log=print) -> TrainResult:
             log(f"saving a moving average of the actor ({tc.policy_average:g} per iteration: "
                 f"about the last {tc.policy_average_horizon:,.0f} env steps)")
         result = _loop(cfg, state, iteration, evaluator_future, checkpointer, metrics_log,
-                       run_dir, t_start, t0, compile_seconds, log)
+                       run_dir, t_start, t0, compile_seconds, log, stop_when)
     (run_dir / "summary.json").write_text(json.dumps(
         {k: str(v) if isinstance(v, Path) else v for k, v in dataclasses.asdict(result).items()},
         indent=2))
@@ -140,7 +149,7 @@ def train(cfg: RunConfig, log=print) -> TrainResult:
 
 
 def _loop(cfg, state, iteration, evaluator_future, checkpointer, metrics_log, run_dir,
-          t_start, t0, compile_seconds, log) -> TrainResult:
+          t_start, t0, compile_seconds, log, stop_when) -> TrainResult:
     tc = cfg.train
     evaluate_c = None
 
@@ -159,7 +168,7 @@ def _loop(cfg, state, iteration, evaluator_future, checkpointer, metrics_log, ru
     totals = {"limit_violations": 0, "limit_stops": 0}
     t_window = time.time()
     prev_updates = int(state.learner.updates)  # a fresh run: waits for the init program
-    stopped_early = False
+    stopped_by = "budget"
     setup_s, first_iteration_s = t0 - t_start, None
     t_loop = time.time()
     try:
@@ -182,11 +191,15 @@ def _loop(cfg, state, iteration, evaluator_future, checkpointer, metrics_log, ru
                 totals[key] += int(metrics[key])
             env_steps = int(state.env_steps)
             final = done_iters == total_iters or time.time() > deadline
+            if final and done_iters < total_iters:
+                stopped_by = "time_limit"
             if done_iters % eval_every == 0 or final:
                 if evaluate_c is None:
                     evaluate_c = evaluator_future.result()
                 last_eval = jax.device_get(evaluate_c(state.policy,
                                                       state.normalizer))
+                if not final and stop_when is not None and stop_when(last_eval):
+                    final, stopped_by = True, "stop_when"
             if done_iters % log_every == 0 or done_iters % eval_every == 0 or final:
                 now = time.time()
                 row = _row(window, env_steps, now - t_start, now - t_window, per_iter,
@@ -204,14 +217,13 @@ def _loop(cfg, state, iteration, evaluator_future, checkpointer, metrics_log, ru
             if done_iters % ckpt_every == 0 or final:
                 checkpointer.save(env_steps, state, policy_tree(state), cfg)
             if final:
-                stopped_early = done_iters < total_iters
                 break
     finally:
         checkpointer.close()
         metrics_log.close()
         if bar is not None:
             bar.close()
-    if stopped_early:
+    if stopped_by == "time_limit":
         log(f"stopped at the time limit of {tc.time_limit_minutes} min")
     try:
         plot_curves(run_dir)
@@ -225,7 +237,8 @@ def _loop(cfg, state, iteration, evaluator_future, checkpointer, metrics_log, ru
         num_eval_targets=tc.num_eval_targets, wall_seconds=time.time() - t_start,
         compile_seconds=compile_seconds, limit_violations=totals["limit_violations"],
         limit_stops=totals["limit_stops"], setup_seconds=setup_s,
-        first_iteration_seconds=first_iteration_s or 0.0)
+        first_iteration_seconds=first_iteration_s or 0.0, started_at=t_start,
+        stopped_by=stopped_by)
     return result
 
 

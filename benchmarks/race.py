@@ -1,0 +1,348 @@
+"""The race: seconds from a cold process start to 90 / 95 / 99% held-out success, per trainer.
+
+    python benchmarks/race.py --out DIR [--trainers ddpg td3 ppo sac] [--seeds 0 1] \
+        [--budget 120] [--variant NAME -- train.py flags ...]
+    python benchmarks/race.py --replot DIR/race_....json     # its plot again, from the JSON
+
+Every trainer runs in a fresh Python process of its own (``--worker``), with JAX's persistent
+compilation cache off, and is timed from just before that process is started (imports,
+set-up, compilation and every evaluation included) to the first held-out evaluation at or
+above each threshold. All trainers face the same env (``make_env()``, our defaults), the same
+held-out episodes (``target_set_keys(eval_seed, eval_targets)``) and the same evaluation rule
+(our ``rollout`` with the deterministic policy), judged by ``--criterion``: ``pose`` (arrival
+with the tool down, the success rule the default env trains for) or ``arrival``.
+
+- ``ddpg``, ``td3``: ``train.py``'s preset of the backend (``--algo``), evaluating every
+  ``--eval-every`` env steps; ``--variant NAME -- flags`` adds ours with extra flags.
+- ``ppo``, ``sac``: Brax's trainers on our env through ``benchmarks/peers.py``'s adapter, with
+  ``--brax-evals`` evaluations spread over ``--brax-steps`` env steps (their own schedule).
+
+A trainer stops at the first evaluation at or above the highest threshold, or once
+``--budget`` seconds have passed since its process started; the parent kills a worker that
+outlives the budget by ``--grace`` seconds. Trainers run seed by seed, in the order given.
+
+Output: ``DIR/race_<device>_<date>.json`` and ``DIR/race_<device>_<date>.png``:
+{"benchmark": "race", "device", "date", "eval_targets", "eval_seed", "criterion",
+"budget_s", "versions", "trainers": [{"name", "kind": "ours" | "brax", "seed", "flags" |
+"settings", "seconds_to": {"0.9": s | null, ...}, "env_steps_to": {...}, "compile_s" (ours:
+the training programs; Brax: null, not separable), "startup_s" (process start to the first
+training step: imports, set-up, compilation), "env_steps_per_s" (between the first and last
+evaluation, evaluations included), "final_success_rate", "final_arrival_rate", "stopped",
+"curve": [[s, env_steps, rate, arrival_rate], ...]}]}; ``rate`` follows the criterion.
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime
+import json
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+THRESHOLDS = (0.9, 0.95, 0.99)
+OURS = ("ddpg", "td3")
+BRAX = ("ppo", "sac")
+RATE_KEYS = {"pose": "pose_success_rate", "arrival": "success_rate"}
+T0_ENV = "MJX_UR5_RACE_T0"  # time.time() just before the worker process was started
+
+
+# --- the parent: one fresh process per trainer ------------------------------------------------
+def split_variants(argv: list[str]) -> tuple[list[str], list[tuple[str, list[str]]]]:
+    """Own flags, then ('--variant NAME -- flags...')* groups."""
+    own, variants, i = [], [], 0
+    while i < len(argv):
+        if argv[i] != "--variant":
+            own.append(argv[i])
+            i += 1
+            continue
+        if i + 1 >= len(argv):
+            raise ValueError("--variant needs a NAME")
+        name, j = argv[i + 1], i + 2
+        if j < len(argv) and argv[j] == "--":
+            j += 1
+        k = j
+        while k < len(argv) and argv[k] != "--variant":
+            k += 1
+        variants.append((name, argv[j:k]))
+        i = k
+    return own, variants
+
+
+def plan(trainers: list[str], variants: list[tuple[str, list[str]]],
+         seeds: list[int]) -> list[dict[str, Any]]:
+    """The race's entries in running order: every trainer and variant for each seed."""
+    entries = []
+    for seed in seeds:
+        for name in trainers:
+            kind = "ours" if name in OURS else "brax"
+            flags = ["--algo", name] if kind == "ours" else []
+            entries.append({"name": name, "kind": kind, "seed": seed, "flags": flags})
+        for name, flags in variants:
+            entries.append({"name": name, "kind": "ours", "seed": seed, "flags": list(flags)})
+    return entries
+
+
+def run_worker(entry: dict, args: argparse.Namespace, out: Path) -> dict:
+    """Start one worker process for ``entry``; its result (or why it has none)."""
+    result_path = out / f".race_{entry['name']}_{entry['seed']}.json"
+    result_path.unlink(missing_ok=True)
+    cmd = [sys.executable, str(Path(__file__).resolve()), "--worker", entry["kind"],
+           "--name", entry["name"], "--seed", str(entry["seed"]), "--result", str(result_path),
+           "--budget", str(args.budget), "--criterion", args.criterion,
+           "--eval-targets", str(args.eval_targets), "--eval-seed", str(args.eval_seed),
+           "--eval-every", str(args.eval_every), "--brax-steps", str(args.brax_steps),
+           "--brax-evals", str(args.brax_evals), "--brax-envs", str(args.brax_envs),
+           "--sac-batch", str(args.sac_batch), "--sac-updates", str(args.sac_updates),
+           "--sac-replay", str(args.sac_replay), "--", *entry["flags"]]
+    env = {k: v for k, v in os.environ.items()
+           if k not in ("JAX_COMPILATION_CACHE_DIR", "MJX_UR5_COMPILE_CACHE")}
+    env["JAX_ENABLE_COMPILATION_CACHE"] = "false"
+    env[T0_ENV] = repr(time.time())
+    print(f"[race] {entry['name']} seed {entry['seed']}: starting", flush=True)
+    try:
+        proc = subprocess.run(cmd, env=env, timeout=args.budget + args.grace)
+        status = proc.returncode
+    except subprocess.TimeoutExpired:
+        status = "killed"
+    if result_path.is_file():
+        result = json.loads(result_path.read_text())
+        result_path.unlink()
+        return result
+    return {**entry, "error": f"the worker left no result (exit status {status})"}
+
+
+def summary_line(r: dict) -> str:
+    if "error" in r:
+        return f"{r['name']} seed {r['seed']}: {r['error']}"
+    hits = ", ".join(f"{t}: {'-' if s is None else f'{s:.1f} s'}"
+                     for t, s in r["seconds_to"].items())
+    return (f"{r['name']} seed {r['seed']}: {hits} | final {100 * r['final_success_rate']:.1f}% "
+            f"| start-up {r['startup_s']:.1f} s | {r['env_steps_per_s']:,.0f} env steps/s")
+
+
+def parent(argv: list[str]) -> None:
+    own, variants = split_variants(argv)
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--out", type=Path, required=True, help="folder for the JSON and the plot")
+    p.add_argument("--trainers", nargs="*", choices=(*OURS, *BRAX), default=["ddpg", "ppo"],
+                   help="built-in trainers: ours (ddpg, td3) and Brax's (ppo, sac)")
+    p.add_argument("--seeds", type=int, nargs="+", default=[0, 1])
+    p.add_argument("--name", default="", help="file name stem (default race_<device>_<date>)")
+    _shared_flags(p)
+    p.add_argument("--grace", type=float, default=60.0,
+                   help="seconds past the budget before a worker is killed")
+    args = p.parse_args(own)
+    if not args.trainers and not variants:
+        p.error("name at least one trainer (--trainers) or --variant NAME -- flags")
+    import jax  # the parent only names the device; workers start their own JAX
+
+    from benchmarks.provenance import PEER_PACKAGES, TRAINING_PACKAGES, versions
+    device = jax.devices()[0].device_kind
+    date = datetime.date.today().isoformat()
+    stem = args.name or f"race_{device.replace(' ', '_')}_{date}"
+    args.out.mkdir(parents=True, exist_ok=True)
+    document = {"benchmark": "race", "device": device, "date": date,
+                "eval_targets": args.eval_targets, "eval_seed": args.eval_seed,
+                "criterion": args.criterion, "budget_s": args.budget,
+                "versions": versions(tuple(dict.fromkeys((*TRAINING_PACKAGES,
+                                                          *PEER_PACKAGES)))),
+                "trainers": []}
+    path = args.out / f"{stem}.json"
+    for entry in plan(args.trainers, variants, args.seeds):
+        result = run_worker(entry, args, args.out)
+        document["trainers"].append(result)
+        path.write_text(json.dumps(document, indent=1))  # after each: a cut run keeps its rows
+        print("[race] " + summary_line(result), flush=True)
+    try:
+        plot(document, args.out / f"{stem}.png")
+    except ImportError as err:  # matplotlib is a dependency; a bare GPU image may lack it
+        print(f"[race] no plot ({err}); make it later with --replot {path}")
+    print(f"[race] wrote {path}")
+
+
+def plot(document: dict, path: Path) -> None:
+    """Held-out success against seconds from process start, one line per trainer and seed."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(7, 4), dpi=120)
+    for r in document["trainers"]:
+        if not r.get("curve"):
+            continue
+        t, rate = [c[0] for c in r["curve"]], [c[2] for c in r["curve"]]
+        style = "-" if r["kind"] == "ours" else "--"
+        ax.plot(t, rate, style, marker=".", label=f"{r['name']} (seed {r['seed']})")
+    for threshold in THRESHOLDS:
+        ax.axhline(threshold, color="grey", lw=0.5)
+    ax.set_xlabel("seconds from process start (cold: imports and compilation included)")
+    ax.set_ylabel(f"held-out {document['criterion']} success "
+                  f"({document['eval_targets']} targets)")
+    ax.set_ylim(0, 1.02)
+    ax.set_title(f"race on {document['device']}, {document['date']}")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+
+
+# --- a worker: one trainer in this process ----------------------------------------------------
+def _shared_flags(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--budget", type=float, default=120.0,
+                   help="seconds from each worker's process start before it stops")
+    p.add_argument("--criterion", choices=sorted(RATE_KEYS), default="pose")
+    p.add_argument("--eval-targets", type=int, default=1000)
+    p.add_argument("--eval-seed", type=int, default=1000)
+    p.add_argument("--eval-every", type=int, default=2_000_000,
+                   help="our trainers: env steps between held-out evaluations")
+    p.add_argument("--brax-steps", type=int, default=100_000_000,
+                   help="Brax's num_timesteps (the budget usually stops it first)")
+    p.add_argument("--brax-evals", type=int, default=50,
+                   help="Brax's num_evals, spread evenly over --brax-steps")
+    p.add_argument("--brax-envs", type=int, default=4096)
+    p.add_argument("--sac-batch", type=int, default=4096,
+                   help="SAC's minibatch (default: our GPU preset's batch)")
+    p.add_argument("--sac-updates", type=int, default=4,
+                   help="SAC's gradient updates per actor step of --brax-envs transitions "
+                        "(default: our GPU preset's 4 samples per transition)")
+    p.add_argument("--sac-replay", type=int, default=1_000_000,
+                   help="SAC's replay capacity (default: our buffer size)")
+
+
+def race_clock() -> float:
+    """Seconds since the parent started this process (since now if run by hand)."""
+    return time.time() - float(os.environ.get(T0_ENV, _START))
+
+
+_START = time.time()
+
+
+def outcome(curve: list[list[float]], startup_s: float, **extra) -> dict:
+    """The fields every trainer reports, from its curve [[s, env_steps, rate, arrival], ...]."""
+    seconds_to, steps_to = {}, {}
+    for t in THRESHOLDS:
+        hit = next((c for c in curve if c[2] >= t - 1e-9), None)
+        seconds_to[str(t)] = None if hit is None else hit[0]
+        steps_to[str(t)] = None if hit is None else hit[1]
+    sps = None
+    if len(curve) >= 2 and curve[-1][0] > curve[0][0]:
+        sps = (curve[-1][1] - curve[0][1]) / (curve[-1][0] - curve[0][0])
+    last = curve[-1] if curve else [None, 0, None, None]
+    return {"seconds_to": seconds_to, "env_steps_to": steps_to, "startup_s": startup_s,
+            "env_steps_per_s": sps, "final_success_rate": last[2],
+            "final_arrival_rate": last[3], "curve": curve, **extra}
+
+
+def worker_ours(args: argparse.Namespace, flags: list[str]) -> dict:
+    import jax
+
+    import mjx_ur5  # noqa: F401  (the CPU XLA flag before JAX starts)
+    from mjx_ur5.cli import build_parser, config_from_args
+    from mjx_ur5.config import default_preset
+    from mjx_ur5.training.records import read_metrics
+    from mjx_ur5.training.run import train
+
+    preset = default_preset(jax.default_backend())
+    run_dir = Path(args.result).parent / f".race_run_{args.name}_{args.seed}"
+    given = ["--seed", str(args.seed), "--run-dir", str(run_dir), "--no-progress",
+             "--num-eval-targets", str(args.eval_targets), "--eval-seed", str(args.eval_seed),
+             "--eval-every", str(args.eval_every), "--checkpoint-every", str(10**12),
+             "--time-limit-minutes", str(max(args.budget - race_clock(), 1.0) / 60.0), *flags]
+    cfg = config_from_args(build_parser("race", preset).parse_args(given), preset)
+    key = RATE_KEYS[args.criterion]
+    result = train(cfg, log=lambda msg: print(f"[{args.name}] {msg}", flush=True),
+                   stop_when=lambda summary: float(summary[key]) >= THRESHOLDS[-1])
+    offset = result.started_at - float(os.environ.get(T0_ENV, _START))
+    m = read_metrics(run_dir)
+    column = {"pose": "eval_pose_success_rate", "arrival": "eval_success_rate"}[args.criterion]
+    curve = [[float(m["wall_seconds"][i]) + offset, int(m["env_steps"][i]),
+              float(m[column][i]), float(m["eval_success_rate"][i])]
+             for i in range(len(m["env_steps"])) if m[column][i] == m[column][i]]
+    startup = offset + result.setup_seconds + result.compile_seconds
+    return outcome(curve, startup, compile_s=result.compile_seconds, flags=flags,
+                   stopped=result.stopped_by, config=json.loads(cfg.dumps()))
+
+
+def worker_brax(args: argparse.Namespace) -> dict:
+    import jax
+
+    import mjx_ur5  # noqa: F401
+    from benchmarks import _brax_compat
+    from benchmarks.peers import SETTINGS, _train, held_out_evaluation
+    from mjx_ur5.env import make_env, target_set_keys
+
+    _brax_compat.install()
+    own = {"sac": dict(batch_size=args.sac_batch, grad_updates_per_step=args.sac_updates,
+                       max_replay_size=args.sac_replay)}
+    s = SETTINGS[args.name](args.brax_envs, args.seed, **own.get(args.name, {}))
+    env = make_env()
+    keys = target_set_keys(args.eval_seed, args.eval_targets)
+    key = RATE_KEYS[args.criterion]
+    curve: list[list[float]] = []
+    state = {"stopped": "budget"}
+
+    class Stop(Exception):
+        pass
+
+    def progress(step: int, metrics: dict) -> None:
+        now = race_clock()
+        curve.append([now, int(step), float(metrics[f"eval/{key}"]),
+                      float(metrics["eval/success_rate"])])
+        print(f"[{args.name}] {now:6.1f} s {int(step):>11,} steps {key} "
+              f"{100 * curve[-1][2]:5.1f}%", flush=True)
+        if curve[-1][2] >= THRESHOLDS[-1] and step > 0:
+            state["stopped"] = "stop_when"
+            raise Stop
+        if now > args.budget:
+            state["stopped"] = "time_limit"
+            raise Stop
+
+    with held_out_evaluation(env, keys):
+        try:
+            _train(args.name, env, s, args.brax_steps, args.brax_evals, progress)
+        except Stop:
+            pass
+    jax.effects_barrier()
+    # Brax evaluates once before training (step 0): its start-up is counted to there; the
+    # compilation of its training step falls in its first epoch.
+    startup = curve[0][0] if curve else race_clock()
+    return outcome(curve, startup, compile_s=None, settings=s, stopped=state["stopped"])
+
+
+def worker(argv: list[str]) -> None:
+    own, flags = _split_dashdash(argv)
+    p = argparse.ArgumentParser()
+    p.add_argument("--worker", choices=("ours", "brax"), required=True)
+    p.add_argument("--name", required=True)
+    p.add_argument("--seed", type=int, required=True)
+    p.add_argument("--result", required=True)
+    _shared_flags(p)
+    args = p.parse_args(own)
+    entry = {"name": args.name, "kind": args.worker, "seed": args.seed}
+    result = worker_ours(args, flags) if args.worker == "ours" else worker_brax(args)
+    Path(args.result).write_text(json.dumps({**entry, **result}))
+
+
+def _split_dashdash(argv: list[str]) -> tuple[list[str], list[str]]:
+    """(flags before '--', flags after it)."""
+    if "--" in argv:
+        i = argv.index("--")
+        return argv[:i], argv[i + 1:]
+    return argv, []
+
+
+if __name__ == "__main__":
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # find benchmarks/ as a package
+    if "--worker" in sys.argv[1:]:
+        worker(sys.argv[1:])
+    elif sys.argv[1:2] == ["--replot"] and len(sys.argv) == 3:
+        race_json = Path(sys.argv[2])
+        plot(json.loads(race_json.read_text()), race_json.with_suffix(".png"))
+    else:
+        parent(sys.argv[1:])
