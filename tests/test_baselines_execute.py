@@ -4,9 +4,9 @@ import jax
 import numpy as np
 import pytest
 
-from mjx_ur5.baselines import metrics
 from mjx_ur5.baselines.execute import ExecutionConfig, Executor, time_parameterise
 from mjx_ur5.env import EnvConfig, UR5Reach, load_model
+from mjx_ur5.evaluation import metrics
 
 HOME = np.array([0.0, -np.pi / 2, np.pi / 2, -np.pi / 2, -np.pi / 2, 0.0])
 

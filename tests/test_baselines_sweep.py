@@ -8,8 +8,9 @@ import numpy as np
 import pytest
 
 from mjx_ur5.baselines import ompl_sweep
-from mjx_ur5.baselines.ompl_sweep import dump_report, trial_rates
 from mjx_ur5.env import UR5Reach, held_out_episodes
+from mjx_ur5.evaluation.metrics import trial_rates
+from mjx_ur5.jsonutil import dumps_report
 
 SEED = 3
 NUM_TARGETS = 4
@@ -68,7 +69,7 @@ def test_report_format(cli_run):
         assert row["failure"] in (None, "no_ik", "collision", "planning_timeout",
                                   "execution_miss")
         assert (row["failure"] is None) == row["success"]
-    text = dump_report(report)
+    text = dumps_report(report)
     assert json.loads(text) == json.loads(json.dumps(report))   # strict JSON, same content
     table = ompl_sweep.markdown_table(report)
     assert table.count("\n") == 3 and "| PRM | 1 |" in table

@@ -28,6 +28,7 @@ from mjx_ur5.env import held_out_episodes, target_set_keys
 from mjx_ur5.evaluation import main as eval_main
 from mjx_ur5.evaluation import render, report
 from mjx_ur5.evaluation.evaluate import evaluate
+from mjx_ur5.jsonutil import dumps_report
 
 ROOT = Path(__file__).resolve().parents[1]
 SEED = 0
@@ -105,7 +106,7 @@ def test_ik_policy_arrives_everywhere_with_the_expected_metrics(env, ik_eval):
     assert np.isfinite(m["jerk_rms"]).all() and (m["jerk_rms"] > 0).all()
     assert (m["jerk_max"] >= m["jerk_rms"]).all()
 
-    out = json.loads(report.dumps(_report(ik_eval, env, "ik")))
+    out = json.loads(dumps_report(_report(ik_eval, env, "ik")))
     assert out["success_rate"] == 1.0 and out["trials"] == {"10": 1.0, "20": 1.0}
     assert out["success_ci95"] == pytest.approx([NUM_TARGETS / (NUM_TARGETS + 1.96**2), 1.0],
                                                 abs=1e-4)
@@ -122,7 +123,7 @@ def test_still_policy_fails_everywhere_and_keeps_its_distance(env, still_eval):
     assert (m["initial_distance"] >= cfg.min_start_distance - 1e-6).all()
     assert (m["ee_path_length"] < 1e-3).all() and (m["jerk_max"] < 1.0).all()
 
-    out = json.loads(report.dumps(_report(still_eval, env, "still")))
+    out = json.loads(dumps_report(_report(still_eval, env, "still")))
     assert out["success_rate"] == 0.0 and out["metrics"]["time_to_arrival"] is None
     assert all(row["time_to_arrival"] is None for row in out["rows"])
     assert out["rows"][3]["final_distance"] == pytest.approx(float(m["final_distance"][3]))
@@ -204,7 +205,7 @@ def _ompl_file(tmp_path, episodes, **changes) -> Path:
 def test_train_then_eval_end_to_end(trained_run, env, episodes, ik_eval, tmp_path):
     out = tmp_path / "out" / "eval.json"
     extra = tmp_path / "ik.json"
-    extra.write_text(report.dumps(_report(ik_eval, env, "ik")))
+    extra.write_text(dumps_report(_report(ik_eval, env, "ik")))
     lines = []
     code = eval_main.main(["--checkpoint", str(trained_run), "--num-targets", str(NUM_TARGETS),
                            "--seed", str(SEED), "--trials", "10", "20", "--json", str(out),

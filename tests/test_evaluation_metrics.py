@@ -55,13 +55,13 @@ def test_jerk_stats_use_only_the_alive_part_of_each_episode():
     short = cubic.copy()
     short[3:] = cubic[2]                            # 2 steps: too short for a jerk
     q = np.stack([cubic, frozen, short], axis=1)   # (11, 3, 2)
-    rms, peak = metrics.jerk_stats(q, np.array([10, 6, 2]), dt)
+    rms, peak = metrics.jerk_stats(q, dt, np.array([10, 6, 2]))
     expected = 6 * np.linalg.norm(a)
     np.testing.assert_allclose(rms[:2], expected, rtol=1e-6)
     np.testing.assert_allclose(peak[:2], expected, rtol=1e-6)
     assert rms[2] == peak[2] == 0.0
     # Counting the frozen tail would add the stop's large jerk.
-    assert metrics.jerk_stats(q[:, 1:2], np.array([10]), dt)[1][0] > 10 * expected
+    assert metrics.jerk_stats(q[:, 1:2], dt, np.array([10]))[1][0] > 10 * expected
 
 
 def test_limit_excess_counts_samples_outside_in_the_envs_precision():
@@ -72,7 +72,7 @@ def test_limit_excess_counts_samples_outside_in_the_envs_precision():
     q[3, 0] = (3.3, 1.0)                            # pi + 0.158 outside
     q[4, 0] = (0.0, -0.05)                          # 0.05 below the second joint's low
     q[5, 1] = (0.0, 3.5)                            # episode 1 has ended by then: ignored
-    excess, count = metrics.limit_excess(q, np.array([5, 4]), low, high)
+    excess, count = metrics.limit_excess(q, low, high, np.array([5, 4]))
     np.testing.assert_allclose(excess, [3.3 - np.float32(math.pi), 0.0], rtol=1e-6)
     np.testing.assert_array_equal(count, [2, 0])
 

@@ -4,7 +4,7 @@
   collision.py   C MuJoCo collision checking of joint configurations on the task scene
   planner.py     OMPL joint-space planning (RRTConnect and the other bound planners)
   execute.py     time parameterisation and execution on the RL env's physics model
-  metrics.py     jerk, joint-limit excess and end-effector path length of an episode
+                 (scored by ``evaluation.metrics``, as the learned policy is)
   pipeline.py    one held-out episode end to end, with its failure cause
   ompl_sweep.py  planners x time limits over a held-out set: `python -m ...ompl_sweep`
 """

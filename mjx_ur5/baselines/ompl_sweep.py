@@ -14,13 +14,11 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import json
 import math
 import multiprocessing
 import os
 import platform
 import sys
-import tempfile
 import time
 from collections.abc import Sequence
 from pathlib import Path
@@ -35,10 +33,9 @@ from mjx_ur5.baselines.pipeline import (
     OmplBaseline,
 )
 from mjx_ur5.baselines.planner import PLANNER_WARNINGS, PLANNERS, PlannerConfig
-from mjx_ur5.evaluation.metrics import orientation_angle, wilson_interval
-from mjx_ur5.jsonutil import clean_json
+from mjx_ur5.evaluation.metrics import orientation_angle, stats, trial_rates, wilson_interval
+from mjx_ur5.jsonutil import check_writable, clean_json, dumps_report
 
-TRIAL_COUNTS = (10, 20, 40)  # the paper's Table 1 columns
 JSON_KIND = "ompl_sweep"
 
 
@@ -145,20 +142,6 @@ def run_sweep(cfg: SweepConfig, progress: bool = True) -> dict:
     return summarise(cfg, runs, data, rows, wall, workers)
 
 
-def _stats(values: list) -> dict | None:
-    values = [float(v) for v in values if v is not None]
-    if not values:
-        return None
-    array = np.array(values)
-    return {"mean": float(array.mean()), "median": float(np.median(array)),
-            "p95": float(np.percentile(array, 95)), "max": float(array.max())}
-
-
-def trial_rates(successes: Sequence[bool]) -> dict[str, float]:
-    """Success rate over the first 10 / 20 / 40 episodes (those the set has), as Table 1."""
-    return {str(k): float(np.mean(successes[:k])) for k in TRIAL_COUNTS if k <= len(successes)}
-
-
 def aggregate(run: PlannerConfig, rows: list[dict]) -> dict:
     """Per-run summary of per-episode ``rows``."""
     successes = [bool(r["success"]) for r in rows]
@@ -176,24 +159,24 @@ def aggregate(run: PlannerConfig, rows: list[dict]) -> dict:
         "pose_success_rate": float(np.mean(poses)),
         "pose_success_ci95": list(wilson_interval(sum(poses), len(poses))),
         "pose_trials": trial_rates(poses),
-        "arrival_orientation_angle_deg": _stats(
+        "arrival_orientation_angle_deg": stats(
             [float(np.degrees(orientation_angle(t))) for t in tilts if t is not None]),
         "failures": {cause: sum(r["failure"] == cause for r in rows) for cause in FAILURE_CAUSES},
         "failure_details": _counts(f"{r['failure']}:{r['failure_detail']}" for r in rows
                                    if r["failure"]),
         "executed_collisions": sum(bool(r["executed_collision"]) for r in rows),
-        "plan_time": _stats([r["plan_time"] for r in rows]),
-        "simplify_time": _stats([r["simplify_time"] for r in rows]),
-        "time_to_arrival": _stats([r["time_to_arrival"] for r in won]),
-        "trajectory_duration": _stats([r["trajectory_duration"] for r in executed]),
-        "jerk_rms": _stats([r["jerk_rms"] for r in executed]),
-        "jerk_max": _stats([r["jerk_max"] for r in executed]),
-        "jerk_rms_all_joints": _stats([r["jerk_rms_all_joints"] for r in executed]),
-        "jerk_max_all_joints": _stats([r["jerk_max_all_joints"] for r in executed]),
-        "limit_excess_max": _stats([r["limit_excess_max"] for r in executed]),
-        "limit_excess_steps": _stats([r["limit_excess_steps"] for r in executed]),
+        "plan_time": stats([r["plan_time"] for r in rows]),
+        "simplify_time": stats([r["simplify_time"] for r in rows]),
+        "time_to_arrival": stats([r["time_to_arrival"] for r in won]),
+        "trajectory_duration": stats([r["trajectory_duration"] for r in executed]),
+        "jerk_rms": stats([r["jerk_rms"] for r in executed]),
+        "jerk_max": stats([r["jerk_max"] for r in executed]),
+        "jerk_rms_all_joints": stats([r["jerk_rms_all_joints"] for r in executed]),
+        "jerk_max_all_joints": stats([r["jerk_max_all_joints"] for r in executed]),
+        "limit_excess_max": stats([r["limit_excess_max"] for r in executed]),
+        "limit_excess_steps": stats([r["limit_excess_steps"] for r in executed]),
         "episodes_outside_allowable": sum(r["limit_excess_steps"] > 0 for r in executed),
-        "ee_path_length": _stats([r["ee_path_length"] for r in executed]),
+        "ee_path_length": stats([r["ee_path_length"] for r in executed]),
     }
 
 
@@ -271,14 +254,6 @@ def markdown_table(report: dict) -> str:
     return "\n".join(lines)
 
 
-def dump_report(report: dict) -> str:
-    """``report`` as strict JSON text: indented, with one line per episode row."""
-    head = {k: v for k, v in report.items() if k != "rows"}
-    text = json.dumps(head, indent=1, allow_nan=False)
-    rows = ",\n  ".join(json.dumps(row, allow_nan=False) for row in report.get("rows", []))
-    return text[:-2] + ',\n "rows": [\n  ' + rows + "\n ]\n}\n"
-
-
 # --- command line --------------------------------------------------------------------------
 def _parser() -> argparse.ArgumentParser:
     defaults, planner_defaults = SweepConfig(), PlannerConfig()
@@ -319,18 +294,6 @@ def _canonical_planners(names: list[str] | None) -> tuple[str, ...]:
     return tuple(by_lower.get(name.lower(), name) for name in names)
 
 
-def _check_writable(path: Path) -> None:
-    """Raise ValueError unless a file can be written at ``path`` (creating its folder)."""
-    if path.is_dir():
-        raise ValueError(f"--json {path} is a directory")
-    try:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        with tempfile.NamedTemporaryFile(dir=path.parent, prefix=".ompl_sweep_"):
-            pass
-    except OSError as err:
-        raise ValueError(f"cannot write --json {path}: {err.strerror or err}") from None
-
-
 def config_from_args(args: argparse.Namespace) -> SweepConfig:
     """A validated SweepConfig from parsed arguments; ValueError on bad input."""
     if not args.joint_bound > 0:
@@ -352,14 +315,14 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = parser.parse_args(argv)
     try:
         cfg = config_from_args(args)
-        _check_writable(args.json)
+        check_writable(args.json)
     except ValueError as err:
         parser.error(str(err))
     for name in cfg.planners:
         if name in PLANNER_WARNINGS and not (name == "SORRTstar" and cfg.planner.first_solution):
             print(f"warning: {PLANNER_WARNINGS[name]}", file=sys.stderr)
     report = run_sweep(cfg, progress=not args.no_progress)
-    args.json.write_text(dump_report(report))
+    args.json.write_text(dumps_report(report))
     print(markdown_table(report))
     print(f"\n{cfg.num_targets} targets x {len(report['runs'])} run(s) in "
           f"{report['wall_clock_s']:.1f} s on {report['workers']} worker(s); "

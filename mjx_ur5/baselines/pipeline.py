@@ -19,12 +19,13 @@ import time
 
 import numpy as np
 
-from mjx_ur5.baselines import ik, metrics
+from mjx_ur5.baselines import ik
 from mjx_ur5.baselines.collision import CollisionChecker
 from mjx_ur5.baselines.execute import ExecutionConfig, Executor, time_parameterise
 from mjx_ur5.baselines.planner import PlannerConfig, plan
 from mjx_ur5.env.config import EnvConfig
 from mjx_ur5.env.reach import load_model
+from mjx_ur5.evaluation import metrics
 
 # The elbow cannot pass through +-pi (self-collision), so its goal copy stays on the start's turn.
 ELBOW = 2

@@ -32,11 +32,11 @@ from mjx_ur5.evaluation.report import (
     check_targets,
     check_writable,
     default_trials,
-    dumps,
     markdown_comparison,
     read_json,
     text_summary,
 )
+from mjx_ur5.jsonutil import dumps_report
 
 PROG = "eval.py"
 RENDER_EPISODES = 4  # filmstrips: two episodes in each half plane
@@ -139,7 +139,7 @@ def _run(args: argparse.Namespace, log: Callable[[str], None]) -> int:
                 "step": policy.step},
         config=policy.config.to_json(), backend=jax.default_backend())
     if args.json is not None:
-        args.json.write_text(dumps(report))
+        args.json.write_text(dumps_report(report))
     log("")
     log(text_summary(report))
     if args.json is not None:

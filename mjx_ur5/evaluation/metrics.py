@@ -2,7 +2,9 @@
 
 Arrays follow ``Trajectory``: time first, then episodes. An episode of ``steps`` control
 steps has the ``steps + 1`` samples ``x[0..steps]`` (start included); samples past its end
-repeat the last state and are ignored.
+repeat the last state and are ignored. ``jerk_stats``, ``limit_excess`` and ``path_length``
+also take one episode's samples alone (no ``steps``): the OMPL baseline scores its executed
+episodes with them, so the planner and the learned policy share one definition.
 
   success                 arrival: within ``arrive_threshold`` of the target at some step
   pose_success            arrival with the tool within ``orientation_threshold`` of straight
@@ -15,11 +17,12 @@ repeat the last state and are ignored.
                           the angle between tool axis and down, 2 asin(|o_e - o_d| / 2)
   jerk_rms, jerk_max      third finite difference of the executed actuated joint angles over
                           dt^3; RMS over time and maximum over time of the jerk vector's
-                          Euclidean norm, rad/s^3 (the OMPL baseline's definition)
+                          Euclidean norm, rad/s^3
   limit_excess_max        largest angle by which an actuated joint left its allowable range, rad
   limit_excess_steps      samples with some actuated joint outside its allowable range
   ee_path_length          length of the end effector's path, m
   success intervals       Wilson score interval (95% by default)
+  trials                  success over the first 10 / 20 / 40 episodes (the paper's Table 1)
 
 ``failure_breakdown`` says where the failures are: success by start distance (how far the end
 effector starts from its target), and how many failed episodes end with the tool flipped
@@ -35,6 +38,7 @@ from collections.abc import Sequence
 import numpy as np
 
 Z_95 = 1.959963984540054  # two-sided 95% quantile of the standard normal
+TABLE_1_TRIALS = (10, 20, 40)  # the paper's Table 1 columns: the first k episodes
 
 
 def wilson_interval(successes: int, trials: int, z: float = Z_95) -> tuple[float, float]:
@@ -78,12 +82,16 @@ def alive_samples(num_samples: int, steps: np.ndarray) -> np.ndarray:
     return np.arange(num_samples)[:, None] <= np.asarray(steps)[None, :]
 
 
-def jerk_stats(q: np.ndarray, steps: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
+def jerk_stats(q: np.ndarray, dt: float, steps: np.ndarray | None = None):
     """(RMS, max) over each episode's time of the jerk norm; ``q`` (T + 1, B, n).
 
     Episode b uses the jerks of its samples ``q[0..steps[b]]``; fewer than four samples
-    give (0, 0).
+    give (0, 0). Without ``steps``, ``q`` (k, n) is one episode, all of it counts, and the
+    two are floats.
     """
+    if steps is None:
+        rms, peak = jerk_stats(np.asarray(q)[:, None], dt, [len(q) - 1])
+        return float(rms[0]), float(peak[0])
     steps = np.asarray(steps, np.int64)
     norms = np.linalg.norm(jerk(q, dt), axis=-1)                 # (T - 2, B)
     # Jerk i uses samples i..i+3, so it is alive when i + 3 <= steps.
@@ -95,23 +103,34 @@ def jerk_stats(q: np.ndarray, steps: np.ndarray, dt: float) -> tuple[np.ndarray,
     return rms, peak
 
 
-def limit_excess(q: np.ndarray, steps: np.ndarray, low: Sequence[float],
-                 high: Sequence[float]) -> tuple[np.ndarray, np.ndarray]:
+def limit_excess(q: np.ndarray, low: Sequence[float], high: Sequence[float],
+                 steps: np.ndarray | None = None):
     """(largest excess in rad, samples outside) per episode of ``q`` (T + 1, B, n).
 
     Bounds are compared in ``q``'s precision, i.e. as the environment stores them: a joint
-    held exactly at a float32 bound is inside, whatever the float64 value of pi.
+    held exactly at a float32 bound is inside, whatever the float64 value of pi. Without
+    ``steps``, ``q`` (k, n) is one episode, all of it counts, and the two are a float and
+    an int.
     """
     q = np.asarray(q)
+    if steps is None:
+        peak, count = limit_excess(q[:, None], low, high, [len(q) - 1])
+        return float(peak[0]), int(count[0])
     low, high = np.asarray(low, q.dtype), np.asarray(high, q.dtype)
     excess = np.maximum(np.maximum(low - q, q - high), 0).astype(np.float64).max(-1)  # (T+1, B)
     excess = np.where(alive_samples(len(excess), steps), excess, 0.0)
-    return excess.max(0), (excess > 0).sum(0)
+    return excess.max(0, initial=0.0), (excess > 0).sum(0)
 
 
-def path_length(points: np.ndarray, steps: np.ndarray) -> np.ndarray:
-    """Length (m) of the polyline points[0..steps[b], b] of each episode; ``points`` (T+1, B, 3)."""
-    segments = np.linalg.norm(np.diff(np.asarray(points, np.float64), axis=0), axis=-1)
+def path_length(points: np.ndarray, steps: np.ndarray | None = None):
+    """Length (m) of the polyline points[0..steps[b], b] of each episode; ``points`` (T+1, B, 3).
+
+    Without ``steps``, ``points`` (k, 3) is one episode's path and its length a float.
+    """
+    points = np.asarray(points, np.float64)
+    if steps is None:
+        return float(path_length(points[:, None], [len(points) - 1])[0])
+    segments = np.linalg.norm(np.diff(points, axis=0), axis=-1)
     return np.where(alive_samples(len(segments), np.asarray(steps) - 1), segments, 0.0).sum(0)
 
 
@@ -134,9 +153,9 @@ def episode_metrics(traj, env_cfg) -> dict[str, np.ndarray]:
     pose_steps = np.asarray(traj.pose_steps).astype(np.int64)
     dt = env_cfg.control_dt
     q = np.asarray(traj.joint_angles)
-    jerk_rms, jerk_max = jerk_stats(q, steps, dt)
-    excess_max, excess_steps = limit_excess(q, steps, env_cfg.allowable_low,
-                                            env_cfg.allowable_high)
+    jerk_rms, jerk_max = jerk_stats(q, dt, steps)
+    excess_max, excess_steps = limit_excess(q, env_cfg.allowable_low, env_cfg.allowable_high,
+                                            steps)
     final_orientation = at_step(traj.orientation_error, steps).astype(np.float64)
     arrival_tilt = at_step(traj.orientation_error, np.minimum(arrival_steps, steps))
     return {
@@ -186,6 +205,14 @@ def trial_summaries(success: np.ndarray, trials: Sequence[int]) -> dict[str, dic
         if not 1 <= k <= len(success):
             raise ValueError(f"trials {k} must lie in [1, {len(success)}] (the target count)")
     return {str(k): success_summary(success[:k]) for k in trials}
+
+
+def trial_rates(success: Sequence[bool], trials: Sequence[int] = TABLE_1_TRIALS
+                ) -> dict[str, float]:
+    """Success rate of the first k episodes for each k of ``trials`` the set has."""
+    success = np.asarray(success, bool)
+    have = [k for k in trials if 1 <= k <= len(success)]
+    return {k: summary["rate"] for k, summary in trial_summaries(success, have).items()}
 
 
 # Start-distance bins of ``failure_breakdown``, m: the held-out sets span about 0.1-1.4 m.

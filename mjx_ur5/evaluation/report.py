@@ -11,20 +11,22 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import tempfile
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from mjx_ur5 import jsonutil
 from mjx_ur5.env.config import EnvConfig
 from mjx_ur5.evaluation.evaluate import Evaluation
 from mjx_ur5.evaluation.metrics import (
     FLIPPED_DEG,
+    TABLE_1_TRIALS,
     aggregate,
     failure_breakdown,
     success_summary,
+    trial_rates,
     trial_summaries,
     wilson_interval,
 )
@@ -33,7 +35,6 @@ from mjx_ur5.jsonutil import clean_json
 KIND = "mjx_ur5_eval"
 VERSION = 1
 OMPL_KIND = "ompl_sweep"
-TABLE_1_TRIALS = (10, 20, 40)
 # Settings that decide success; two reports compare only if they agree on them.
 JUDGING_FIELDS = ("control_dt", "episode_length", "arrive_threshold", "orientation_threshold")
 TARGET_TOLERANCE = 1e-4  # m; held-out targets agree to float32 rounding across backends
@@ -104,24 +105,9 @@ def build_report(evaluation: Evaluation, env_cfg: EnvConfig, trials: Sequence[in
     return clean_json(report)
 
 
-def dumps(report: dict) -> str:
-    """``report`` as strict JSON: indented, one line per episode row."""
-    head = json.dumps({k: v for k, v in report.items() if k != "rows"}, indent=1,
-                      allow_nan=False)
-    rows = ",\n  ".join(json.dumps(row, allow_nan=False) for row in report.get("rows", []))
-    return head[:-2] + ',\n "rows": [\n  ' + rows + "\n ]\n}\n"
-
-
 def check_writable(path: Path, flag: str = "--json") -> None:
     """ReportError unless a file can be written at ``path`` (its folder is created)."""
-    if path.is_dir():
-        raise ReportError(f"{flag} {path} is a directory")
-    try:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        with tempfile.NamedTemporaryFile(dir=path.parent, prefix=".mjx_ur5_eval_"):
-            pass
-    except OSError as err:
-        raise ReportError(f"cannot write {flag} {path}: {err.strerror or err}") from None
+    jsonutil.check_writable(path, flag, ReportError)
 
 
 def _fmt(value: float | None, spec: str, scale: float = 1.0) -> str:
@@ -288,9 +274,8 @@ def _trials_from_rows(rows: list[dict], trials: Sequence[str],
                      key=lambda r: r["index"])
     if any(key not in r for r in ordered):
         return {}
-    success = [bool(r.get(key)) for r in ordered]
-    return {k: (float(np.mean(success[: int(k)])) if len(success) >= int(k) else None)
-            for k in trials}
+    rates = trial_rates([bool(r.get(key)) for r in ordered], [int(k) for k in trials])
+    return {k: rates.get(k) for k in trials}
 
 
 def _summary_row(label: str, summary: dict, rows: list[dict], num_targets: int,
