@@ -117,11 +117,12 @@ def test_the_package_imports_one_way_down():
     assert violations(ROOT) == []
 
 
-def test_every_layer_prefix_names_a_module():
+def test_every_layer_entry_names_a_module_or_a_folder_of_them():
     names = set(modules(ROOT))
     for _, prefixes in LAYERS:
         for prefix in prefixes:
-            assert prefix in names, f"LAYERS names {prefix}, which is not a module"
+            assert any(n == prefix or n.startswith(prefix + ".") for n in names), \
+                f"LAYERS names {prefix}, which holds no module"
 
 
 def _tree(tmp_path: Path, files: dict[str, str]) -> Path:
