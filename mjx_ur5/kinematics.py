@@ -9,6 +9,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from mjx_ur5.env.config import ARM_JOINTS
+
 # Universal Robots' published DH parameters of the UR5 (CB3), metres and radians.
 DH_D = np.array([0.089159, 0.0, 0.0, 0.10915, 0.09465, 0.0823])
 DH_A = np.array([0.0, -0.425, -0.39225, 0.0, 0.0, 0.0])
@@ -17,7 +19,7 @@ DH_ALPHA = np.array([np.pi / 2, 0.0, 0.0, np.pi / 2, -np.pi / 2, 0.0])
 # Length of the suction gripper from the flange to the suction tip (the end effector), metres.
 GRIPPER_LENGTH = 0.1
 
-JOINT_NAMES = ("shoulder_pan", "shoulder_lift", "elbow", "wrist_1", "wrist_2", "wrist_3")
+JOINT_NAMES = ARM_JOINTS  # the order of q in every function here
 
 
 def dh_transform(theta: float, d: float, a: float, alpha: float) -> np.ndarray:

@@ -23,7 +23,7 @@ from mjx_ur5.baselines import ik
 from mjx_ur5.baselines.collision import CollisionChecker
 from mjx_ur5.baselines.execute import ExecutionConfig, Executor, time_parameterise
 from mjx_ur5.baselines.planner import PlannerConfig, plan
-from mjx_ur5.env.config import EnvConfig
+from mjx_ur5.env.config import ARM_JOINTS, EnvConfig
 from mjx_ur5.env.reach import load_model
 from mjx_ur5.evaluation import metrics
 
@@ -87,8 +87,7 @@ class OmplBaseline:
         self.executor = Executor(cfg.env, load_model(cfg.env), self.checker)
         held = dict(zip(cfg.env.held_joints, cfg.env.held_positions, strict=True))
         self.wrist_3 = float(held.get("wrist_3", 0.0))
-        names = ("shoulder_pan", "shoulder_lift", "elbow", "wrist_1", "wrist_2", "wrist_3")
-        self.actuated_index = np.array([names.index(n) for n in cfg.env.actuated_joints])
+        self.actuated_index = np.array([ARM_JOINTS.index(n) for n in cfg.env.actuated_joints])
 
     def run_episode(self, start_q: np.ndarray, target: np.ndarray,
                     planner_cfg: PlannerConfig) -> dict:

@@ -31,7 +31,7 @@ from mujoco import mjx
 
 from mjx_ur5 import kinematics
 from mjx_ur5.env import targets
-from mjx_ur5.env.config import EnvConfig, scene_path
+from mjx_ur5.env.config import ARM_JOINTS, EnvConfig, scene_path
 from mjx_ur5.env.success import DOWN, success_flags
 
 OBS_SIZE = 17
@@ -87,8 +87,7 @@ class UR5Reach(Env):
                 raise ValueError(f"joint {name!r} has no actuator in {cfg.scene}")
             return ids[0]
 
-        arm = ("shoulder_pan", "shoulder_lift", "elbow", "wrist_1", "wrist_2", "wrist_3")
-        self.arm_qpos_index = np.array([m.jnt_qposadr[joint_id(n)] for n in arm])
+        self.arm_qpos_index = np.array([m.jnt_qposadr[joint_id(n)] for n in ARM_JOINTS])
         self._q_index = np.array([m.jnt_qposadr[joint_id(n)] for n in cfg.actuated_joints])
         self._v_index = np.array([m.jnt_dofadr[joint_id(n)] for n in cfg.actuated_joints])
         self._held_q_index = np.array([m.jnt_qposadr[joint_id(n)] for n in cfg.held_joints],
