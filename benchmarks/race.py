@@ -138,25 +138,32 @@ def parent(argv: list[str]) -> None:
     args = p.parse_args(own)
     if not args.trainers and not variants:
         p.error("name at least one trainer (--trainers) or --variant NAME -- flags")
-    import jax  # the parent only names the device; workers start their own JAX
-
+    # The parent never starts a JAX backend (on a GPU it would hold the workers' memory): the
+    # device is the one the workers report.
     from benchmarks.provenance import PEER_PACKAGES, TRAINING_PACKAGES, versions
-    device = jax.devices()[0].device_kind
     date = datetime.date.today().isoformat()
-    stem = args.name or f"race_{device.replace(' ', '_')}_{date}"
     args.out.mkdir(parents=True, exist_ok=True)
-    document = {"benchmark": "race", "device": device, "date": date,
+    document = {"benchmark": "race", "device": None, "date": date,
                 "eval_targets": args.eval_targets, "eval_seed": args.eval_seed,
                 "criterion": args.criterion, "budget_s": args.budget,
                 "versions": versions(tuple(dict.fromkeys((*TRAINING_PACKAGES,
                                                           *PEER_PACKAGES)))),
                 "trainers": []}
-    path = args.out / f"{stem}.json"
+    path = None
     for entry in plan(args.trainers, variants, args.seeds):
         result = run_worker(entry, args, args.out)
         document["trainers"].append(result)
-        path.write_text(json.dumps(document, indent=1))  # after each: a cut run keeps its rows
+        if path is None and result.get("device"):
+            document["device"] = result["device"]
+            stem = args.name or f"race_{result['device'].replace(' ', '_')}_{date}"
+            path = args.out / f"{stem}.json"
+        if path is not None:  # after each trainer: a run cut short keeps its rows
+            path.write_text(json.dumps(document, indent=1))
         print("[race] " + summary_line(result), flush=True)
+    if path is None:
+        path = args.out / f"{args.name or 'race_' + date}.json"
+        path.write_text(json.dumps(document, indent=1))
+        stem = path.stem
     try:
         plot(document, args.out / f"{stem}.png")
     except ImportError as err:  # matplotlib is a dependency; a bare GPU image may lack it
@@ -326,7 +333,10 @@ def worker(argv: list[str]) -> None:
     args = p.parse_args(own)
     entry = {"name": args.name, "kind": args.worker, "seed": args.seed}
     result = worker_ours(args, flags) if args.worker == "ours" else worker_brax(args)
-    Path(args.result).write_text(json.dumps({**entry, **result}))
+    import jax  # started by the trainer already
+
+    Path(args.result).write_text(json.dumps({**entry, "device": jax.devices()[0].device_kind,
+                                             **result}))
 
 
 def _split_dashdash(argv: list[str]) -> tuple[list[str], list[str]]:
