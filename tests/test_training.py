@@ -45,7 +45,9 @@ FLAGS = ["--num-envs", "4", "--total-env-steps", "256", "--steps-per-iteration",
          "--learning-starts", "16", "--batch-size", "16", "--buffer-size", "2000",
          "--actor-hidden", "16", "--critic-hidden", "16", "--eval-every", "128",
          "--checkpoint-every", "128", "--num-eval-targets", "4", "--episode-length", "5",
-         "--arrive-threshold", str(ARRIVE), "--n-step", "1", "--no-progress"]
+         "--arrive-threshold", str(ARRIVE), "--n-step", "1", "--no-progress",
+         # Arrival ends an episode, so its end can be read off the observation (d_c).
+         "--success-rule", "arrive"]
 CFG = config_from_args(build_parser("", "cpu").parse_args(FLAGS), "cpu")
 PER_ITER = CFG.train.env_steps_per_iteration  # 16 env steps per iteration
 ITERATIONS = 8
@@ -280,7 +282,8 @@ def test_cli_smoke_run_writes_the_run_directory(cli_run):
                      proc.stdout + proc.stderr)
     last = proc.stdout.strip().splitlines()[-1]
     checkpoint = run_dir.resolve() / "checkpoints" / "256"
-    assert re.fullmatch(rf"done: 256 env steps .* held-out success \d+\.\d% on 4 targets "
+    assert re.fullmatch(rf"done: 256 env steps .* held-out pose success \d+\.\d%, arrival "
+                        rf"\d+\.\d% on 4 targets "
                         rf".* checkpoint {re.escape(str(checkpoint))}", last), last
     assert summary["checkpoint"] == str(checkpoint)
 

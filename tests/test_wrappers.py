@@ -49,8 +49,9 @@ def test_rollouts_stay_finite(random_rollout, ik_rollout):
 
 
 def test_ik_driven_episodes_all_end_by_arrival(ik_rollout, env):
-    """Every episode aimed at its IK solution terminates (terminated=1, truncation=0) with the
-    arrive reward, at staggered steps, several times per env."""
+    """Every episode aimed at its IK solution (tool down) terminates (terminated=1,
+    truncation=0) with the arrive reward on pose success, at staggered steps, several times
+    per env; an arrival with the tool still tilted does not end it."""
     cfg, steps = env.cfg, ik_rollout.steps
     done = steps["done"].astype(bool)
     info, metrics = steps["info"], steps["metrics"]
@@ -58,8 +59,11 @@ def test_ik_driven_episodes_all_end_by_arrival(ik_rollout, env):
     assert not info["truncation"].any()
     np.testing.assert_array_equal(metrics["arrive_reward"], cfg.arrive_reward * done)
     np.testing.assert_array_equal(metrics["success"], done)
+    assert cfg.success_rule == "pose"
+    np.testing.assert_array_equal(metrics["pose_success"], done)
     assert (metrics["distance"][done] < cfg.arrive_threshold).all()
-    assert (metrics["distance"][~done] >= cfg.arrive_threshold).all()
+    assert (metrics["orientation_error"][done] < cfg.orientation_threshold).all()
+    assert (metrics["arrived"][~done] == (metrics["distance"][~done] < cfg.arrive_threshold)).all()
     assert (done.sum(axis=0) >= 2).all()  # every env starts fresh episodes
     mixed = done.any(axis=1) & ~done.all(axis=1)
     assert mixed.sum() > 100  # most steps end some episodes and not others
