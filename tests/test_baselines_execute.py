@@ -1,9 +1,11 @@
 """Time parameterisation, execution on the env's physics and the motion metrics."""
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from mjx_ur5 import kinematics
 from mjx_ur5.baselines.execute import ExecutionConfig, Executor, time_parameterise
 from mjx_ur5.env import EnvConfig, UR5Reach, load_model
 from mjx_ur5.evaluation import metrics
@@ -113,3 +115,77 @@ def test_execution_matches_the_mjx_env_step():
     env_q = np.array(env_q)
     assert np.abs(rollout.q[:, :4] - env_q[:, :4]).max() < 1e-4   # float32 MJX vs float64: ~5e-7
     assert np.abs(rollout.q - rollout.q[0]).max() > 0.5             # and the arm did move
+
+
+class _ServoTargets:
+    """The env's rate-limited servo targets for a constant absolute action, as the executor's
+    trajectory (``position(t)`` of the six arm joints, the wrists held)."""
+
+    def __init__(self, cfg: EnvConfig, start: np.ndarray, goal: np.ndarray, steps: int):
+        step = cfg.max_joint_speed * cfg.control_dt
+        target, self.targets = np.array(start[:4], np.float64), [start.copy()]
+        for _ in range(steps):
+            target = target + np.clip(goal - target, -step, step)
+            self.targets.append(np.concatenate([target, start[4:]]))
+        self.dt = cfg.control_dt
+
+    def position(self, t: float) -> np.ndarray:
+        return self.targets[min(int(round(t / self.dt)), len(self.targets) - 1)]
+
+
+class _TargetAt(UR5Reach):
+    """The reach env with every episode's target put at ``target`` (3,)."""
+
+    def __init__(self, target: np.ndarray):
+        super().__init__()
+        self._fixed_target = jnp.asarray(target, jnp.float32)
+
+    def reset(self, rng):
+        state = super().reset(rng)
+        data = state.pipeline_state.replace(
+            mocap_pos=state.pipeline_state.mocap_pos.at[0].set(self._fixed_target))
+        distance = self._distance(data)
+        return state.replace(pipeline_state=data, obs=self._obs(data),
+                             info={**state.info, "distance": distance},
+                             metrics={**state.metrics, "distance": distance})
+
+
+@pytest.mark.parametrize("wrist_offset", [0.0, 0.3])   # tool down, tool tilted ~17 deg
+def test_pose_success_agrees_between_env_eval_and_executor(wrist_offset):
+    """One trajectory, three judges: the MJX env's step metrics, eval.py's episode metrics of
+    the recorded rollout, and the OMPL baseline's C MuJoCo executor give the same first
+    arrival and first pose-success steps."""
+    from support import absolute_action, in_range_ik
+
+    from mjx_ur5.env import target_set_keys
+    from mjx_ur5.evaluation.rollout import rollout
+
+    key = target_set_keys(0, 1)
+    probe = UR5Reach()
+    state = probe.reset(key[0])
+    start = np.asarray(state.pipeline_state.qpos)[probe.arm_qpos_index].astype(np.float64)
+    target = np.asarray(state.pipeline_state.mocap_pos[0], np.float64)
+    goal = in_range_ik(probe.cfg, target, start[:4]) + np.array([0.0, 0.0, 0.0, wrist_offset])
+    # The target moves to where the (possibly tilted) goal puts the tip, so both arrive.
+    target = kinematics.forward_kinematics(np.concatenate([goal, start[4:]]))[:3, 3]
+    env = _TargetAt(target)
+    cfg = env.cfg
+    action = np.asarray(absolute_action(cfg, goal), np.float32)
+    # The env reaches exactly the goal's float32 value; the executor gets the same targets.
+    goal32 = np.asarray(cfg.allowable_low, np.float32) + (action + 1) * 0.5 * (
+        np.asarray(cfg.allowable_high, np.float32) - np.asarray(cfg.allowable_low, np.float32))
+    traj = jax.jit(lambda k: rollout(env, lambda obs: jnp.broadcast_to(action, (1, 4)), k))(key)
+    per_episode = metrics.episode_metrics(jax.device_get(traj), cfg)
+    executed = Executor(cfg, load_model(cfg)).run(
+        _ServoTargets(cfg, start, goal32.astype(np.float64), cfg.episode_length), start, target,
+        cfg.episode_length)
+    env_arrival = per_episode["steps_to_arrival"][0]
+    env_pose = per_episode["steps_to_pose"][0]
+    assert np.isfinite(env_arrival)   # both trajectories arrive
+    assert executed.arrival_step == int(env_arrival)
+    if wrist_offset == 0.0:
+        assert per_episode["pose_success"][0] and executed.pose_step == int(env_pose)
+        assert int(traj.steps[0]) == int(env_pose)   # the env's episode ends there
+    else:
+        assert not per_episode["pose_success"][0] and executed.pose_step is None
+        assert per_episode["arrival_orientation_angle_deg"][0] > 5.7

@@ -1,0 +1,48 @@
+"""The presets: 'paper' is the paper's Algorithm 1; 'cpu' and 'gpu' are the backends' defaults."""
+
+from __future__ import annotations
+
+import pytest
+
+from mjx_ur5.cli import build_parser, config_from_args
+from mjx_ur5.config import PRESETS, RunConfig, backend_defaults, default_preset
+
+
+def _config(preset: str, flags: list[str] = ()) -> RunConfig:
+    return config_from_args(build_parser("", preset).parse_args(list(flags)), preset)
+
+
+def test_paper_preset_is_algorithm_1():
+    cfg = _config("paper")
+    t, learner, env = cfg.train, cfg.learner, cfg.env
+    assert t.num_envs == 1 and t.steps_per_iteration == 1   # act, store, update: one env step
+    assert t.updates_per_iteration == 1 and t.batch_size == 512
+    assert learner.algo == "ddpg" and learner.n_step == 1   # y = r + gamma Q'(s', phi'(s'))
+    assert t.total_env_steps == 215 * 200                   # N episodes of T steps
+    assert env.episode_length == 200
+    # The paper's reward: success on arrival alone, eq. 3's orientation term.
+    assert env.success_rule == "arrive" and env.orientation_penalty == 0.0
+    # Lillicrap et al. (2016) where the paper is silent.
+    assert (learner.actor_lr, learner.critic_lr, learner.tau, learner.gamma) == \
+        (1e-4, 1e-3, 1e-3, 0.99)
+    assert t.policy_average == 0.0 and not t.normalize_observations
+
+
+def test_flags_override_a_preset_and_help_shows_its_defaults():
+    assert _config("paper", ["--seed", "2", "--total-env-steps", "86000"]).train.seed == 2
+    help_text = build_parser("", "paper").format_help()
+    assert "(default: 512)" in help_text and "(default: 43000)" in help_text
+
+
+@pytest.mark.parametrize("backend, preset", [("cpu", "cpu"), ("gpu", "gpu"), ("cuda", "gpu"),
+                                             ("tpu", "gpu")])
+def test_each_backend_gets_its_preset(backend, preset):
+    assert default_preset(backend) == preset
+    assert backend_defaults(backend) is PRESETS[preset]
+    assert backend_defaults(preset) is PRESETS[preset]
+
+
+def test_default_env_trains_for_pose_success():
+    for preset in ("cpu", "gpu"):
+        env = _config(preset).env
+        assert env.success_rule == "pose" and env.orientation_penalty > 0
