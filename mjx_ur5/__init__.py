@@ -10,9 +10,10 @@ Layout (one folder per part):
   baselines/    the OMPL planning baseline swept over the same targets
 """
 
-from mjx_ur5._xla import configure_xla
+from mjx_ur5._xla import configure_xla, import_mjx_quietly
 
 configure_xla()
+import_mjx_quietly()
 
 from mjx_ur5.env import EnvConfig, UR5Reach, make_env  # noqa: E402
 

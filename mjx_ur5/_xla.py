@@ -2,7 +2,11 @@
 
 from __future__ import annotations
 
+import contextlib
+import io
+import logging
 import os
+import sys
 from importlib import metadata
 
 # MJX on XLA's CPU backend is about 100x slower with the new fusion emitters (jaxlib 0.9-0.10;
@@ -89,3 +93,41 @@ def apply_compile_cache(parser, args) -> None:
         enable_compile_cache(args.compile_cache)
     except ValueError as err:
         parser.error(str(err))
+
+
+# mujoco.mjx prints one line per optional GPU backend it cannot import (warp, mujoco_warp) on
+# every import; this package does not use them.
+MJX_NOTICES = ("Failed to import warp:", "Failed to import mujoco_warp:")
+log = logging.getLogger("mjx_ur5")
+
+
+def import_mjx_quietly() -> None:
+    """Import ``mujoco.mjx`` with its MJX_NOTICES lines sent to the ``mjx_ur5`` logger (debug
+    level) instead of stdout; anything else it prints is passed on, and errors propagate."""
+    buffer = io.StringIO()
+    try:
+        with contextlib.redirect_stdout(buffer):
+            import mujoco.mjx  # noqa: F401
+    finally:
+        for line in buffer.getvalue().splitlines(keepends=True):
+            if line.startswith(MJX_NOTICES):
+                log.debug("mujoco.mjx: %s", line.rstrip())
+            else:
+                sys.stdout.write(line)
+
+
+def quiet_library_logs(verbose: bool = False) -> None:
+    """Keep the log records of Orbax (its ``absl`` logger) out of the terminal; errors reach
+    the user as the one-line messages of the exceptions they come with. ``verbose`` shows
+    Orbax's records from INFO up and this package's debug records (MJX_NOTICES)."""
+    logging.getLogger("absl").setLevel(logging.INFO if verbose else logging.CRITICAL + 1)
+    if verbose:
+        logging.basicConfig(format="%(name)s: %(message)s")
+        log.setLevel(logging.DEBUG)
+
+
+def add_verbose_flag(parser) -> None:
+    """``--verbose``: show the libraries' log records (``quiet_library_logs``)."""
+    parser.add_argument("--verbose", action="store_true",
+                        help="show Orbax's log records and MuJoCo MJX's import notices, "
+                             "which are kept out of the terminal by default")

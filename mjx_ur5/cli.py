@@ -18,6 +18,7 @@ from typing import Any
 from mjx_ur5.config import RunConfig, TrainConfig, backend_defaults
 from mjx_ur5.env.config import EnvConfig
 from mjx_ur5.learner.agent import LearnerConfig
+from mjx_ur5.messages import OneLineParser
 
 SECTIONS = (("env", EnvConfig), ("learner", LearnerConfig), ("train", TrainConfig))
 
@@ -62,9 +63,10 @@ def _add_field(group, field: dataclasses.Field, hint, default: Any, doc: str) ->
 
 
 def build_parser(description: str, backend: str) -> argparse.ArgumentParser:
-    """A parser with one flag per config field; defaults shown are those of ``backend``."""
-    parser = argparse.ArgumentParser(description=description,
-                                     formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    """A parser with one flag per config field; defaults shown are those of ``backend``; a bad
+    flag is one line of error (``OneLineParser``)."""
+    parser = OneLineParser(description=description,
+                           formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     presets = backend_defaults(backend)
     seen: set[str] = set()
     for section, cls in SECTIONS:

@@ -1,6 +1,9 @@
-"""Error messages shown to a user: the first line of a library's exception."""
+"""Error messages shown to a user: the first line of a library's exception, and flag errors
+in one line."""
 
 from __future__ import annotations
+
+import argparse
 
 
 def first_line(err: BaseException, typed: bool = False) -> str:
@@ -14,3 +17,11 @@ def first_line(err: BaseException, typed: bool = False) -> str:
     if not line:
         return type(err).__name__
     return f"{type(err).__name__}: {line}" if typed else line
+
+
+class OneLineParser(argparse.ArgumentParser):
+    """argparse that reports a bad flag in one line, ``PROG: error: MESSAGE (see --help)``,
+    with status 2, instead of the usage block and the error."""
+
+    def error(self, message: str):
+        self.exit(2, f"{self.prog}: error: {message} (see --help)\n")

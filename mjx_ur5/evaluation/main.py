@@ -17,7 +17,12 @@ from pathlib import Path
 
 import jax
 
-from mjx_ur5._xla import add_compile_cache_flag, apply_compile_cache
+from mjx_ur5._xla import (
+    add_compile_cache_flag,
+    add_verbose_flag,
+    apply_compile_cache,
+    quiet_library_logs,
+)
 from mjx_ur5.checkpoints import CheckpointError
 from mjx_ur5.env.reach import make_env
 from mjx_ur5.evaluation import render as rendering
@@ -37,20 +42,14 @@ from mjx_ur5.evaluation.report import (
     text_summary,
 )
 from mjx_ur5.jsonutil import dumps_report
+from mjx_ur5.messages import OneLineParser
 
 PROG = "eval.py"
 RENDER_EPISODES = 4  # filmstrips: two episodes in each half plane
 
 
-class _Parser(argparse.ArgumentParser):
-    """argparse that reports bad flags in one line (status 2) instead of usage + error."""
-
-    def error(self, message: str):
-        self.exit(2, f"{self.prog}: error: {message} (see --help)\n")
-
-
 def build_parser() -> argparse.ArgumentParser:
-    p = _Parser(prog=PROG, description=(
+    p = OneLineParser(prog=PROG, description=(
         "Evaluate a DDPG/TD3 checkpoint on a held-out target set: success (Wilson 95% "
         "intervals), time to arrival, final position and orientation error, joint jerk, "
         "end-effector path and joint-limit compliance, in one batched deterministic rollout."))
@@ -75,6 +74,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="another eval.py --json report on the same set, e.g. DDPG beside "
                         "TD3, added to the comparison (repeatable)")
     add_compile_cache_flag(p)
+    add_verbose_flag(p)
     return p
 
 
@@ -83,6 +83,7 @@ def main(argv: Sequence[str] | None = None, log: Callable[[str], None] = print) 
     parser = build_parser()
     args = parser.parse_args(argv)
     apply_compile_cache(parser, args)
+    quiet_library_logs(args.verbose)
     try:
         return _run(args, log)
     except (CheckpointError, ReportError, rendering.RenderError) as err:
@@ -117,7 +118,7 @@ def _check_flags(args: argparse.Namespace) -> tuple[int, ...]:
 
 def _run(args: argparse.Namespace, log: Callable[[str], None]) -> int:
     trials = _check_flags(args)
-    policy = load_policy(args.checkpoint)
+    policy = load_policy(args.checkpoint, log)
     env_cfg = policy.config.env
     log(f"restored the {policy.algo.upper()} policy of {policy.path}")
     others = []

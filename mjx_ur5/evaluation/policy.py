@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Callable
 from pathlib import Path
 
 import jax
@@ -13,6 +14,7 @@ from mjx_ur5.checkpoints import (
     CheckpointError,
     locate,
     read_config,
+    restore_newest,
 )
 from mjx_ur5.config import RunConfig
 from mjx_ur5.env.reach import OBS_SIZE
@@ -56,20 +58,29 @@ def policy_shapes(cfg: RunConfig) -> dict:
                         jax.eval_shape(build, jax.random.PRNGKey(0)))
 
 
-def load_policy(path: str | Path) -> CheckpointPolicy:
-    """Restore the policy of ``path``: a run directory (its latest checkpoint), its
-    ``checkpoints/`` folder, or one step directory.
+def load_policy(path: str | Path, log: Callable[[str], None] = print) -> CheckpointPolicy:
+    """Restore the policy of ``path``: a run directory or its ``checkpoints/`` folder (the
+    newest checkpoint that verifies and restores, ``restore_newest``'s rule, logging each one
+    skipped), or one step directory (that checkpoint only).
 
-    Raises ``CheckpointError`` with a one-line reason for anything that is not a complete
-    mjx_ur5 checkpoint (missing, partial, foreign, or written for other networks).
+    Raises ``CheckpointError`` with a one-line reason when no such checkpoint is usable
+    (missing, partial, damaged, foreign, or written for other networks).
     """
     run_dir, step = locate(path)
+    if Path(path).resolve() == run_dir / CHECKPOINT_DIRNAME / str(step):
+        return _restore(run_dir, step)
+    policy, _ = restore_newest(run_dir, lambda s: _restore(run_dir, s), log)
+    return policy
+
+
+def _restore(run_dir: Path, step: int) -> CheckpointPolicy:
     step_dir = run_dir / CHECKPOINT_DIRNAME / str(step)
     cfg = read_config(step_dir)
     try:
         shapes = policy_shapes(cfg)
     except ValueError as err:  # a config that parses but cannot build networks
-        raise CheckpointError(f"the configuration saved in {run_dir} is unusable: {err}") from err
+        raise CheckpointError(f"the configuration saved in {step_dir} is unusable: "
+                              f"{err}") from err
     checkpointer = Checkpointer(run_dir, create=False)
     try:
         restored = checkpointer.restore_policy(shapes, step)

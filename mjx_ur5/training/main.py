@@ -2,21 +2,38 @@
 
 from __future__ import annotations
 
-import argparse
+import shlex
+import signal
 
 import jax
 
-from mjx_ur5._xla import add_compile_cache_flag, apply_compile_cache
-from mjx_ur5.checkpoints import CheckpointError, locate, read_config
+from mjx_ur5._xla import (
+    add_compile_cache_flag,
+    add_verbose_flag,
+    apply_compile_cache,
+    quiet_library_logs,
+)
+from mjx_ur5.checkpoints import CheckpointError, locate, newest_config
 from mjx_ur5.cli import build_parser, config_from_args
 from mjx_ur5.config import PRESETS, default_preset
-from mjx_ur5.training.run import TrainingDiverged, train
+from mjx_ur5.messages import OneLineParser
+from mjx_ur5.training.run import NothingToDo, TrainingDiverged, train
 
 
 def main(argv: list[str]) -> int:
+    """Run ``train.py`` with ``argv``; returns the exit status (0 done or nothing to do, 130
+    or 143 stopped by SIGINT or SIGTERM; bad input exits via SystemExit 2, divergence 3)."""
+    try:
+        return _main(argv)
+    except KeyboardInterrupt:  # Ctrl-C outside the training loop (which stops cleanly)
+        print("train.py: interrupted", flush=True)
+        return 128 + signal.SIGINT
+
+
+def _main(argv: list[str]) -> int:
     backend = jax.default_backend()
     # The preset decides the defaults that --help shows, so it is read first.
-    pre = argparse.ArgumentParser(add_help=False)
+    pre = OneLineParser(prog="train.py", add_help=False)
     pre.add_argument("--preset", choices=sorted(PRESETS), default=default_preset(backend))
     preset = pre.parse_known_args(argv)[0].preset
     parser = build_parser("Train DDPG or TD3 on the MJX UR5 reach task of Liu et al. (2021). "
@@ -28,8 +45,10 @@ def main(argv: list[str]) -> int:
                              "batch 512, one update per env step, 43,000 env steps); flags "
                              "override any of them")
     add_compile_cache_flag(parser)
+    add_verbose_flag(parser)
     args = parser.parse_args(argv)
     apply_compile_cache(parser, args)
+    quiet_library_logs(args.verbose)
     base = None
     if getattr(args, "resume", False) and "--preset" in " ".join(argv):
         parser.error("--preset starts a new run; a resumed run keeps its saved settings")
@@ -38,8 +57,8 @@ def main(argv: list[str]) -> int:
         if not getattr(args, "run_dir", ""):
             parser.error("--resume needs --run-dir naming the run to continue")
         try:
-            run_dir, step = locate(args.run_dir)
-            base = read_config(run_dir / "checkpoints" / str(step))
+            run_dir, _ = locate(args.run_dir)
+            base = newest_config(run_dir)
         except CheckpointError as err:
             parser.exit(2, f"train.py: error: {err}\n")
     try:
@@ -48,10 +67,18 @@ def main(argv: list[str]) -> int:
         parser.error(str(err))
     try:
         result = train(cfg)
+    except NothingToDo as err:
+        print(f"nothing to do: {err}")
+        return 0
     except CheckpointError as err:
-        parser.exit(2, f"train.py: error: {err}\n")
+        parser.exit(2, f"train.py: error: {' '.join(str(err).split())}\n")
     except TrainingDiverged as err:
         parser.exit(3, f"train.py: training diverged: {err}\n")
+    if result.stopped_by in ("SIGINT", "SIGTERM"):
+        print(f"stopped by {result.stopped_by} at {result.env_steps:,} env steps; resume "
+              f"with: python train.py --run-dir {shlex.quote(str(result.run_dir))} --resume",
+              flush=True)
+        return 128 + signal.Signals[result.stopped_by]
     print(f"done: {result.env_steps:,} env steps in {result.wall_seconds:.0f} s "
           f"(compile {result.compile_seconds:.0f} s) | held-out pose success "
           f"{100 * result.eval_pose_success_rate:.1f}%, arrival "

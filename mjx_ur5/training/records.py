@@ -22,7 +22,8 @@ class MetricsLog:
     """Append-only CSV and TensorBoard log of one run directory.
 
     On resume, rows beyond the restored step (written after the last checkpoint) are dropped,
-    so the curves continue exactly from the checkpoint.
+    so the curves continue exactly from the checkpoint; TensorBoard is told to purge its
+    events past that step (``purge_step``), so that it shows one timeline.
     """
 
     def __init__(self, run_dir: Path, resume_step: int | None = None):
@@ -37,7 +38,8 @@ class MetricsLog:
             writer.writerows(rows)
         try:
             from tensorboardX import SummaryWriter
-            self.tb = SummaryWriter(str(run_dir / "tensorboard"))
+            purge = None if resume_step is None else resume_step + 1
+            self.tb = SummaryWriter(str(run_dir / "tensorboard"), purge_step=purge)
         except ImportError:  # tensorboardX is a dependency; stay usable without it
             self.tb = None
 

@@ -1,14 +1,20 @@
 """The training run: the Python loop around the jit'd iteration (the one impure boundary).
 
-It logs, evaluates on the held-out targets, checkpoints, and stops cleanly on a NaN.
+It logs, evaluates on the held-out targets, checkpoints, and stops cleanly on a NaN. SIGINT
+and SIGTERM end the run after the current iteration, with a checkpoint, summary and plots
+(``stopped_by`` names the signal); a second SIGINT ends the process at once (status 130).
 """
 
 from __future__ import annotations
 
 import concurrent.futures
+import csv
 import dataclasses
 import json
 import math
+import os
+import signal
+import threading
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -16,14 +22,23 @@ from pathlib import Path
 import jax
 import numpy as np
 
-from mjx_ur5.checkpoints import Checkpointer, CheckpointError, locate, read_config
+from mjx_ur5.checkpoints import (
+    Checkpointer,
+    CheckpointError,
+    ResumeRefused,
+    locate,
+    read_config,
+    restore_newest,
+    set_aside_newer,
+)
 from mjx_ur5.config import RunConfig
 from mjx_ur5.env.reach import make_env
 from mjx_ur5.env.targets import target_set_keys
 from mjx_ur5.evaluation.rollout import rollout, summarize
+from mjx_ur5.jsonutil import clean_json
 from mjx_ur5.learner.agent import policy_fn
 from mjx_ur5.training.loop import TrainState, make_iteration, plan_train_state
-from mjx_ur5.training.records import MetricsLog, plot_curves
+from mjx_ur5.training.records import METRICS_CSV, MetricsLog, plot_curves
 
 # Fields that may differ between a run and its resumption; all others must match.
 RESUMABLE_FIELDS = {"total_env_steps", "run_dir", "resume", "progress", "eval_every",
@@ -33,6 +48,13 @@ LOG_ROWS = 200  # aim for about this many metric rows per run
 
 class TrainingDiverged(RuntimeError):
     """A loss or a parameter became NaN or infinite."""
+
+
+class NothingToDo(Exception):
+    """A resumed run whose checkpoint already holds its total_env_steps; nothing was changed."""
+
+
+STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
 
 
 @dataclasses.dataclass
@@ -55,7 +77,8 @@ class TrainResult:
     setup_seconds: float = 0.0
     first_iteration_seconds: float = 0.0
     started_at: float = 0.0  # time.time() at the start of wall_seconds (metrics' wall_seconds)
-    stopped_by: str = "budget"  # 'budget' (total_env_steps), 'time_limit' or 'stop_when'
+    # 'budget' (total_env_steps), 'time_limit', 'stop_when', or the signal: 'SIGINT', 'SIGTERM'
+    stopped_by: str = "budget"
 
 
 def policy_tree(state: TrainState) -> dict:
@@ -83,7 +106,7 @@ def _check_resumable(saved: RunConfig, cfg: RunConfig) -> None:
         a, b = dataclasses.asdict(getattr(saved, part)), dataclasses.asdict(getattr(cfg, part))
         diff = [k for k in a if a[k] != b[k] and k not in RESUMABLE_FIELDS]
         if diff:
-            raise CheckpointError(
+            raise ResumeRefused(
                 f"cannot resume: {part} settings {diff} differ from the saved run "
                 f"(saved: {[a[k] for k in diff]}, given: {[b[k] for k in diff]}); drop "
                 f"those flags to resume as saved")
@@ -97,26 +120,55 @@ def train(cfg: RunConfig, log=print,
     and pose success rates, ...) and ends the run there, with a checkpoint, when it returns
     True (a benchmark's "train until 99%").
     """
+    with _StopSignals() as stop:
+        return _train(cfg, log, stop_when, stop)
+
+
+def _train(cfg: RunConfig, log, stop_when, stop: _StopSignals) -> TrainResult:
     tc = cfg.train
     run_dir = Path(tc.run_dir) if tc.run_dir else default_run_dir(cfg)
     if tc.resume:
-        run_dir, step = locate(run_dir)
-        _check_resumable(read_config(run_dir / "checkpoints" / str(step)), cfg)
+        run_dir, _ = locate(run_dir)
     elif (run_dir / "checkpoints").exists():
         raise CheckpointError(f"{run_dir} already holds a run; pass --resume to continue it "
                               f"or choose another --run-dir (nothing was overwritten)")
-    run_dir.mkdir(parents=True, exist_ok=True)
     cfg = dataclasses.replace(cfg, train=dataclasses.replace(tc, run_dir=str(run_dir)))
-    (run_dir / "config.json").write_text(cfg.dumps())
 
     env = make_env(cfg.env)
     t_start = time.time()
     state_shape, build_state = plan_train_state(env, cfg)
-    checkpointer = Checkpointer(run_dir, tc.keep_checkpoints)
     resume_step = state = None
+    wall_before = 0.0  # the restored checkpoint's wall_seconds: the timeline continues from it
     if tc.resume:
-        state, resume_step = checkpointer.restore_state(state_shape)
+        checkpointer = Checkpointer(run_dir, tc.keep_checkpoints, create=False)
+
+        def restore(step):
+            _check_resumable(read_config(run_dir / "checkpoints" / str(step)), cfg)
+            return checkpointer.restore_state(state_shape, step)[0]
+
+        try:
+            state, resume_step = restore_newest(run_dir, restore, log)
+        except CheckpointError:
+            checkpointer.close()
+            raise
+        total = math.ceil(tc.total_env_steps / tc.env_steps_per_iteration)
+        if int(state.iteration) >= total:
+            checkpointer.close()
+            raise NothingToDo(f"{run_dir} already holds its {resume_step:,} env steps "
+                              f"(--total-env-steps {tc.total_env_steps:,}); nothing was "
+                              f"changed. Pass a larger --total-env-steps to train on")
+        wall_before = _restored_wall_seconds(checkpointer, run_dir, resume_step)
+        moved = set_aside_newer(run_dir, resume_step)
+        if moved:  # the manager lists the steps it found when it opened: open it again
+            checkpointer.close()
+            checkpointer = Checkpointer(run_dir, tc.keep_checkpoints)
+            log(f"moved the unusable checkpoints {', '.join(p.name for p in moved)} to "
+                f"{moved[0].parent}")
         log(f"resumed {run_dir} at {resume_step:,} env steps")
+    else:
+        run_dir.mkdir(parents=True, exist_ok=True)
+        checkpointer = Checkpointer(run_dir, tc.keep_checkpoints)
+    (run_dir / "config.json").write_text(cfg.dumps())
     iteration = make_iteration(env, cfg)
 
     t0 = time.time()
@@ -141,15 +193,76 @@ def train(cfg: RunConfig, log=print,
             log(f"saving a moving average of the actor ({tc.policy_average:g} per iteration: "
                 f"about the last {tc.policy_average_horizon:,.0f} env steps)")
         result = _loop(cfg, state, iteration, evaluator_future, checkpointer, metrics_log,
-                       run_dir, t_start, t0, compile_seconds, log, stop_when)
-    (run_dir / "summary.json").write_text(json.dumps(
-        {k: str(v) if isinstance(v, Path) else v for k, v in dataclasses.asdict(result).items()},
-        indent=2))
+                       run_dir, t_start, t0, compile_seconds, log, stop_when, stop,
+                       wall_before)
+    write_summary(run_dir, result)
     return result
 
 
+def write_summary(run_dir: Path, result: TrainResult) -> Path:
+    """``run_dir/summary.json``: strict JSON (NaN as null), written to a temporary file and
+    renamed over the old one, so that a reader sees the old summary or the new, whole."""
+    blob = clean_json({k: str(v) if isinstance(v, Path) else v
+                       for k, v in dataclasses.asdict(result).items()})
+    path = run_dir / "summary.json"
+    tmp = run_dir / ".summary.json.tmp"
+    tmp.write_text(json.dumps(blob, indent=2, allow_nan=False))
+    os.replace(tmp, path)
+    return path
+
+
+def _restored_wall_seconds(checkpointer: Checkpointer, run_dir: Path, step: int) -> float:
+    """The run's wall_seconds at ``step``: recorded beside the checkpoint's digests, else the
+    last metrics row up to ``step``, else 0."""
+    wall = checkpointer.info(step).get("wall_seconds")
+    if isinstance(wall, (int, float)):
+        return float(wall)
+    try:
+        with (run_dir / METRICS_CSV).open() as f:
+            rows = [r for r in csv.DictReader(f) if int(r["env_steps"]) <= step]
+        return float(rows[-1]["wall_seconds"]) if rows else 0.0
+    except (OSError, KeyError, ValueError):
+        return 0.0
+
+
+class _StopSignals:
+    """SIGINT and SIGTERM set ``signum`` for the loop to stop at; a second SIGINT ends the
+    process at once with status 130. The previous handlers come back on exit. Outside the
+    main thread (where Python cannot install handlers) it does nothing."""
+
+    def __init__(self):
+        self.signum: int | None = None
+        self._previous: dict[int, object] = {}
+
+    @property
+    def name(self) -> str | None:
+        return signal.Signals(self.signum).name if self.signum is not None else None
+
+    def __enter__(self) -> _StopSignals:
+        if threading.current_thread() is threading.main_thread():
+            for sig in STOP_SIGNALS:
+                self._previous[sig] = signal.signal(sig, self._handle)
+        return self
+
+    def __exit__(self, *exc) -> None:
+        for sig, handler in self._previous.items():
+            signal.signal(sig, handler)
+        self._previous.clear()
+
+    def _handle(self, signum, frame) -> None:
+        if self.signum is not None and signum == signal.SIGINT:
+            os.write(2, b"stopped at once by a second SIGINT; the last finished checkpoint "
+                        b"is kept\n")
+            os._exit(128 + signal.SIGINT)
+        if self.signum is None:
+            self.signum = signum
+            if signum == signal.SIGINT:
+                os.write(2, b"SIGINT: finishing this iteration, then saving a checkpoint "
+                            b"(Ctrl-C again stops at once)\n")
+
+
 def _loop(cfg, state, iteration, evaluator_future, checkpointer, metrics_log, run_dir,
-          t_start, t0, compile_seconds, log, stop_when) -> TrainResult:
+          t_start, t0, compile_seconds, log, stop_when, stop, wall_before) -> TrainResult:
     tc = cfg.train
     evaluate_c = None
 
@@ -181,11 +294,15 @@ def _loop(cfg, state, iteration, evaluator_future, checkpointer, metrics_log, ru
                     f"{setup_s:.1f} s)")
             done_iters += 1
             if not bool(metrics["finite"]):
+                checkpointer.wait()
+                last = checkpointer.latest_step()
+                kept = (f"the last checkpoint ({last:,} env steps, in "
+                        f"{checkpointer.directory}) is intact" if last is not None else
+                        "no checkpoint was written before it")
                 raise TrainingDiverged(
                     f"NaN or inf in the losses or parameters at iteration {done_iters} "
-                    f"({done_iters * per_iter:,} env steps); training stopped, the last "
-                    f"checkpoint in {checkpointer.directory} is intact. Lower the learning "
-                    f"rates or set --max-grad-norm.")
+                    f"({done_iters * per_iter:,} env steps); training stopped, {kept}. "
+                    f"Lower the learning rates or set --max-grad-norm.")
             window.append(metrics)
             for key in totals:
                 totals[key] += int(metrics[key])
@@ -193,7 +310,12 @@ def _loop(cfg, state, iteration, evaluator_future, checkpointer, metrics_log, ru
             final = done_iters == total_iters or time.time() > deadline
             if final and done_iters < total_iters:
                 stopped_by = "time_limit"
-            if done_iters % eval_every == 0 or final:
+            if stop.signum is not None and not final:
+                final, stopped_by = True, stop.name
+            # A stop by signal evaluates only with an evaluator already compiled.
+            evaluating = done_iters % eval_every == 0 or (
+                final and (stop.signum is None or evaluator_future.done()))
+            if evaluating:
                 if evaluate_c is None:
                     evaluate_c = evaluator_future.result()
                 last_eval = jax.device_get(evaluate_c(state.policy,
@@ -202,8 +324,8 @@ def _loop(cfg, state, iteration, evaluator_future, checkpointer, metrics_log, ru
                     final, stopped_by = True, "stop_when"
             if done_iters % log_every == 0 or done_iters % eval_every == 0 or final:
                 now = time.time()
-                row = _row(window, env_steps, now - t_start, now - t_window, per_iter,
-                           prev_updates, last_eval, done_iters % eval_every == 0 or final)
+                row = _row(window, env_steps, wall_before + now - t_start, now - t_window,
+                           per_iter, prev_updates, last_eval, evaluating)
                 prev_updates = row["updates"]
                 metrics_log.write(row)
                 if bar is not None:
@@ -216,6 +338,8 @@ def _loop(cfg, state, iteration, evaluator_future, checkpointer, metrics_log, ru
                 window, t_window = [], now
             if done_iters % ckpt_every == 0 or final:
                 checkpointer.save(env_steps, state, policy_tree(state), cfg)
+                checkpointer.annotate(env_steps,
+                                      {"wall_seconds": wall_before + time.time() - t_start})
             if final:
                 break
     finally:
@@ -234,7 +358,7 @@ def _loop(cfg, state, iteration, evaluator_future, checkpointer, metrics_log, ru
         run_dir=run_dir, checkpoint=checkpointer.directory / str(step), env_steps=step,
         eval_success_rate=float(last_eval["success_rate"]),
         eval_pose_success_rate=float(last_eval["pose_success_rate"]),
-        num_eval_targets=tc.num_eval_targets, wall_seconds=time.time() - t_start,
+        num_eval_targets=tc.num_eval_targets, wall_seconds=wall_before + time.time() - t_start,
         compile_seconds=compile_seconds, limit_violations=totals["limit_violations"],
         limit_stops=totals["limit_stops"], setup_seconds=setup_s,
         first_iteration_seconds=first_iteration_s or 0.0, started_at=t_start,
