@@ -18,13 +18,15 @@ ROOT = Path(__file__).resolve().parents[1]
 # for the package's own ``__init__`` alone (it sets XLA flags and re-exports the env).
 LAYERS: tuple[tuple[str, tuple[str, ...]], ...] = (
     ("base", ("mjx_ur5", "mjx_ur5._xla", "mjx_ur5.jsonutil", "mjx_ur5.messages",
-              "mjx_ur5.kinematics", "mjx_ur5.env")),
+              "mjx_ur5.kinematics", "mjx_ur5.env", "mjx_ur5.gym_env")),
     ("learner", ("mjx_ur5.learner",)),
     ("config", ("mjx_ur5.config",)),
     ("checkpoints", ("mjx_ur5.checkpoints",)),
     ("evaluation, baselines", ("mjx_ur5.evaluation", "mjx_ur5.baselines")),
+    ("deploy", ("mjx_ur5.deploy",)),
     ("training", ("mjx_ur5.training",)),
-    ("command lines", ("mjx_ur5.cli", "mjx_ur5.training.main", "mjx_ur5.evaluation.main")),
+    ("command lines", ("mjx_ur5.cli", "mjx_ur5.training.main", "mjx_ur5.evaluation.main",
+                       "mjx_ur5.export", "mjx_ur5.sim2sim")),
 )
 
 

@@ -10,6 +10,7 @@ from __future__ import annotations
 import dataclasses
 import datetime
 import json
+import time
 from pathlib import Path
 
 import numpy as np
@@ -86,8 +87,14 @@ def describe(policy: CheckpointPolicy) -> dict:
     }
 
 
-def export(policy: CheckpointPolicy, out: str | Path) -> dict[str, Path]:
-    """Write the three files of ``policy`` into ``out``; returns their paths by kind."""
+def export(policy: CheckpointPolicy, out: str | Path,
+           seconds: float | None = None) -> dict[str, Path]:
+    """Write the three files of ``policy`` into ``out``; returns their paths by kind.
+
+    ``seconds``, the time taken to restore the checkpoint, is recorded in ``policy.json``
+    (``export_seconds``, with the time taken here added).
+    """
+    t0 = time.perf_counter()
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     arrays = policy_arrays(policy)
@@ -95,5 +102,7 @@ def export(policy: CheckpointPolicy, out: str | Path) -> dict[str, Path]:
     np.savez(paths["arrays"], **arrays)
     model = build_model(arrays, doc=f"mjx_ur5 {policy.algo} actor of {policy.path}")
     paths["onnx"].write_bytes(model.SerializeToString())
-    paths["json"].write_text(json.dumps(describe(policy), indent=1) + "\n")
+    meta = describe(policy)
+    meta["export_seconds"] = (seconds or 0.0) + time.perf_counter() - t0
+    paths["json"].write_text(json.dumps(meta, indent=1) + "\n")
     return paths

@@ -328,9 +328,11 @@ def ompl_rows(blob: dict, trials: Sequence[str]) -> list[MethodRow]:
 
 
 def eval_row(report: dict, trials: Sequence[str]) -> MethodRow:
-    """The MethodRow of an mjx_ur5 evaluation report."""
+    """The MethodRow of an mjx_ur5 evaluation report (labelled by its ``label`` if it has
+    one, as sim-to-sim reports do)."""
     step = report.get("step")
-    label = str(report.get("algo", "?")).upper() + (f" ({step:,} env steps)" if step else "")
+    label = report.get("label") or \
+        str(report.get("algo", "?")).upper() + (f" ({step:,} env steps)" if step else "")
     summary = {**report.get("metrics", {}), "success_rate": report["success_rate"],
                "trials": report.get("trials", {}),
                "pose_success_rate": report.get("pose_success_rate"),
