@@ -74,6 +74,11 @@ class TrainConfig:
     """Continue the run in ``run_dir`` from its latest checkpoint."""
     progress: bool = True
     """Show a progress bar."""
+    devices: int = 1
+    """Devices to train on, data-parallel: the envs, their observations and the replay buffer
+    are split evenly over them, the networks and optimisers replicated, each update samples
+    batch_size / devices transitions on every device and averages the gradients. 0: every
+    local accelerator (1 on a CPU). num_envs, batch_size and buffer_size must divide by it."""
 
     def __post_init__(self) -> None:
         positive = ("num_envs", "total_env_steps", "steps_per_iteration", "batch_size",
@@ -100,6 +105,14 @@ class TrainConfig:
             raise ValueError(f"buffer_size {self.buffer_size} is smaller than one iteration's "
                              f"transitions ({self.num_envs} envs x {self.steps_per_iteration} "
                              f"steps); raise --buffer-size")
+        if not isinstance(self.devices, int) or self.devices < 0:
+            raise ValueError(f"devices must be a non-negative integer, got {self.devices!r}")
+        if self.devices > 1:
+            for name in ("num_envs", "batch_size", "buffer_size"):
+                value = getattr(self, name)
+                if value % self.devices:
+                    raise ValueError(f"{name} {value} does not divide by devices "
+                                     f"{self.devices}; choose a multiple of {self.devices}")
         if self.resume and not self.run_dir:
             raise ValueError("--resume needs --run-dir naming the run to continue")
 

@@ -86,11 +86,13 @@ class Checkpointer:
         self.manager.close()
 
     def _finish(self) -> None:
-        """Wait for Orbax's save in flight, then record the digests of the steps it wrote."""
+        """Wait for Orbax's save in flight, then record the digests of the steps it wrote
+        (process 0 of a multi-process run alone writes them)."""
         self.manager.wait_until_finished()
         for step, info in self._unrecorded.items():
             step_dir = self.directory / str(step)
-            if step_dir.is_dir():  # not already dropped by max_to_keep
+            # not already dropped by max_to_keep
+            if step_dir.is_dir() and jax.process_index() == 0:
                 write_digests(step_dir, info)
         self._unrecorded.clear()
 

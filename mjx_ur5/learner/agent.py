@@ -186,18 +186,25 @@ def polyak(target: dict, online: dict, tau: float) -> dict:
 
 
 def update(cfg: LearnerConfig, state: LearnerState, batch: Transition, normalizer: Normalizer,
-           key: jax.Array) -> tuple[LearnerState, dict[str, jnp.ndarray]]:
+           key: jax.Array, axis_name: str | None = None
+           ) -> tuple[LearnerState, dict[str, jnp.ndarray]]:
     """One gradient update: critics always; actor and targets every ``policy_delay`` updates.
 
     ``batch`` holds raw observations; they are normalised here with ``normalizer``.
     Returns the new state and scalar diagnostics (losses, mean Q, whether the actor moved).
+    ``axis_name``: inside ``shard_map``, each device holds an equal share of the minibatch;
+    gradients and diagnostics are averaged over that mesh axis (the gradient of the mean loss
+    over the whole minibatch), so every device applies the same step.
     """
+    mean = (lambda tree: tree) if axis_name is None else \
+        (lambda tree: jax.lax.pmean(tree, axis_name))
     action_size = batch.action.shape[-1]
     batch = batch.replace(obs=normalizer.apply(batch.obs),
                           next_obs=normalizer.apply(batch.next_obs))
     target = jax.lax.stop_gradient(td_target(cfg, state, batch, key))
     (c_loss, q), c_grads = jax.value_and_grad(critic_loss, has_aux=True)(
         state.critic_params, cfg, batch, target)
+    c_grads = mean(c_grads)
     c_updates, critic_opt_state = _optimizer(cfg.critic_lr, cfg.max_grad_norm).update(
         c_grads, state.critic_opt_state, state.critic_params)
     critic_params = optax.apply_updates(state.critic_params, c_updates)
@@ -205,6 +212,7 @@ def update(cfg: LearnerConfig, state: LearnerState, batch: Transition, normalize
     def actor_step(_):
         a_loss, a_grads = jax.value_and_grad(actor_loss)(
             state.actor_params, cfg, critic_params, batch.obs, action_size)
+        a_grads = mean(a_grads)
         a_updates, actor_opt_state = _optimizer(cfg.actor_lr, cfg.max_grad_norm).update(
             a_grads, state.actor_opt_state, state.actor_params)
         actor_params = optax.apply_updates(state.actor_params, a_updates)
@@ -230,7 +238,7 @@ def update(cfg: LearnerConfig, state: LearnerState, batch: Transition, normalize
     )
     info = {"critic_loss": c_loss, "actor_loss": a_loss, "q_mean": q[0].mean(), "q_std": q[0].std(),
             "actor_updated": actor_due.astype(jnp.float32)}
-    return new_state, info
+    return new_state, mean(info)
 
 
 def param_count(tree: dict) -> int:

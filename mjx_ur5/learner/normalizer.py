@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import flax.struct
+import jax
 import jax.numpy as jnp
 
 
@@ -19,13 +20,23 @@ class Normalizer:
     def create(cls, size: int, enabled: bool = True) -> Normalizer:
         return cls(jnp.zeros(size), jnp.ones(size), jnp.zeros(()), enabled)
 
-    def update(self, batch: jnp.ndarray) -> Normalizer:
-        """Fold a batch (n, obs) into the statistics; identity when disabled."""
+    def update(self, batch: jnp.ndarray, axis_name: str | None = None) -> Normalizer:
+        """Fold a batch (n, obs) into the statistics; identity when disabled.
+
+        ``axis_name``: inside ``shard_map``, ``batch`` is this device's share of the batch;
+        counts and sums are summed over that mesh axis, so every device folds in the whole
+        batch and keeps the same statistics.
+        """
         if not self.enabled:
             return self
-        n = batch.shape[0]
-        batch_mean = batch.mean(0)
-        batch_var = batch.var(0)
+        if axis_name is None:
+            n = batch.shape[0]
+            batch_mean = batch.mean(0)
+            batch_var = batch.var(0)
+        else:
+            n = batch.shape[0] * jax.lax.axis_size(axis_name)
+            batch_mean = jax.lax.psum(batch.sum(0), axis_name) / n
+            batch_var = jax.lax.psum(((batch - batch_mean) ** 2).sum(0), axis_name) / n
         total = self.count + n
         delta = batch_mean - self.mean
         mean = self.mean + delta * n / total

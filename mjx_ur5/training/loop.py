@@ -101,11 +101,29 @@ def _init_train_state(env: UR5Reach, cfg: RunConfig, key: jax.Array) -> TrainSta
 
 def make_iteration(env: UR5Reach, cfg: RunConfig) -> Callable[[TrainState], tuple]:
     """The jit'd training iteration ``TrainState -> (TrainState, metrics)``; state donated."""
-    venv = batched_env(env, cfg)
+    return jax.jit(iteration_fn(env, cfg), donate_argnums=0)
+
+
+def iteration_fn(env: UR5Reach, cfg: RunConfig,
+                 axis_name: str | None = None) -> Callable[[TrainState], tuple]:
+    """The training iteration, not jit'd. ``axis_name``: the body one device runs inside
+    ``shard_map`` over that mesh axis of ``cfg.train.devices`` devices
+    (``training.sharding``): its num_envs / devices envs and buffer shard, batch_size /
+    devices transitions per update, gradients and statistics combined over the axis."""
     tc, lc = cfg.train, cfg.learner
+    shards = 1 if axis_name is None else tc.devices
+    venv = AutoResetVmap(env, tc.num_envs // shards)
     action_size = env.action_size
     n_updates = tc.updates_per_iteration
+    batch_size = tc.batch_size // shards
     noise_scale = jnp.asarray(tc.noise_scales(), jnp.float32)[:, None]
+
+    def local(x):
+        """This device's rows of a (num_envs, ...) array drawn whole on every device."""
+        if axis_name is None:
+            return x
+        n = tc.num_envs // shards
+        return jax.lax.dynamic_slice_in_dim(x, jax.lax.axis_index(axis_name) * n, n, 0)
 
     def env_step(carry, key):
         ts = carry
@@ -113,8 +131,9 @@ def make_iteration(env: UR5Reach, cfg: RunConfig) -> Callable[[TrainState], tupl
         obs = ts.env_state.obs
         action = _policy_action(lc, ts.learner.actor_params, ts.normalizer.apply(obs),
                                 action_size)
-        action = action + noise_scale * jax.random.normal(k_noise, action.shape)
-        random_action = jax.random.uniform(k_random, action.shape, minval=-1.0, maxval=1.0)
+        shape = (tc.num_envs, action_size)
+        action = action + local(noise_scale * jax.random.normal(k_noise, shape))
+        random_action = local(jax.random.uniform(k_random, shape, minval=-1.0, maxval=1.0))
         action = jnp.where(ts.env_steps < tc.learning_starts, random_action, action)
         action = jnp.clip(action, -1.0, 1.0)
         nxt = venv.step(ts.env_state, action)
@@ -140,18 +159,20 @@ def make_iteration(env: UR5Reach, cfg: RunConfig) -> Callable[[TrainState], tupl
     def grad_step(carry, key):
         learner, buffer, normalizer = carry
         k_sample, k_update = jax.random.split(key)
-        batch = buffer.sample(k_sample, tc.batch_size)
-        learner, info = update(lc, learner, batch, normalizer, k_update)
+        batch = buffer.sample(k_sample, batch_size)
+        learner, info = update(lc, learner, batch, normalizer, k_update, axis_name)
         return (learner, buffer, normalizer), info
 
     def iteration(ts: TrainState) -> tuple[TrainState, dict]:
         rng, k_env, k_upd = jax.random.split(ts.rng, 3)
+        if axis_name is not None:  # each device samples its own shard
+            k_upd = jax.random.fold_in(k_upd, jax.lax.axis_index(axis_name))
         ts, (transitions, dones, stats) = jax.lax.scan(
             env_step, ts, jax.random.split(k_env, tc.steps_per_iteration))
         stored = n_step_transitions(transitions, dones, lc.gamma, lc.n_step)
         flat = jax.tree.map(lambda x: x.reshape((-1,) + x.shape[2:]), stored)
         buffer = ts.buffer.add(flat)
-        normalizer = ts.normalizer.update(flat.obs)
+        normalizer = ts.normalizer.update(flat.obs, axis_name)
         learner = ts.learner
 
         def learn(_):
@@ -169,8 +190,15 @@ def make_iteration(env: UR5Reach, cfg: RunConfig) -> Callable[[TrainState], tupl
         learner, infos = jax.lax.cond(learning, learn, skip, None)
         metrics = {k: v.sum() if k not in ("reward",) else v.mean()
                    for k, v in stats.items()}
+        if axis_name is None:
+            metrics["reward_std"] = transitions.reward.std()
+        else:
+            metrics = {k: jax.lax.pmean(v, axis_name) if k == "reward" else
+                       jax.lax.psum(v, axis_name) for k, v in metrics.items()}
+            moments = jax.lax.pmean(jnp.stack([transitions.reward.mean(),
+                                               (transitions.reward**2).mean()]), axis_name)
+            metrics["reward_std"] = jnp.sqrt(jnp.maximum(moments[1] - moments[0]**2, 0.0))
         metrics.update(infos)
-        metrics["reward_std"] = transitions.reward.std()
         metrics["finite"] = finite((learner.actor_params, learner.critic_params)) & \
             jnp.isfinite(infos["critic_loss"]) & jnp.isfinite(infos["actor_loss"])
         metrics["updates"] = learner.updates
@@ -182,7 +210,7 @@ def make_iteration(env: UR5Reach, cfg: RunConfig) -> Callable[[TrainState], tupl
                         iteration=ts.iteration + 1)
         return ts, metrics
 
-    return jax.jit(iteration, donate_argnums=0)
+    return iteration
 
 
 def average_policy(average: dict, actor: dict, rate: float) -> dict:

@@ -18,6 +18,20 @@ from mjx_ur5.cli import build_parser, config_from_args
 from mjx_ur5.config import PRESETS, default_preset
 from mjx_ur5.messages import OneLineParser
 from mjx_ur5.training.run import NothingToDo, TrainingDiverged, train
+from mjx_ur5.training.sharding import DeviceError, initialize_distributed
+
+
+def add_distributed_flags(parser) -> None:
+    """A multi-process run's flags (process settings, not part of the run's configuration)."""
+    parser.add_argument("--coordinator-address", default=None, metavar="HOST:PORT",
+                        help="multi-process (multi-host) training: process 0's address, "
+                             "which every process names (env JAX_COORDINATOR_ADDRESS); "
+                             "process 0 alone logs, evaluates and writes the run's files")
+    parser.add_argument("--num-processes", type=int, default=None,
+                        help="processes of a multi-process run (env JAX_NUM_PROCESSES)")
+    parser.add_argument("--process-id", type=int, default=None,
+                        help="this process's index, 0 to --num-processes - 1 (env "
+                             "JAX_PROCESS_ID)")
 
 
 def main(argv: list[str]) -> int:
@@ -31,6 +45,16 @@ def main(argv: list[str]) -> int:
 
 
 def _main(argv: list[str]) -> int:
+    # jax.distributed must start before any backend does.
+    dist = OneLineParser(prog="train.py", add_help=False)
+    add_distributed_flags(dist)
+    known = dist.parse_known_args(argv)[0]
+    try:
+        initialize_distributed(known.coordinator_address, known.num_processes,
+                               known.process_id)
+    except (ValueError, RuntimeError) as err:
+        dist.exit(2, f"train.py: error: cannot start the multi-process run: "
+                     f"{' '.join(str(err).split())}\n")
     backend = jax.default_backend()
     # The preset decides the defaults that --help shows, so it is read first.
     pre = OneLineParser(prog="train.py", add_help=False)
@@ -46,6 +70,7 @@ def _main(argv: list[str]) -> int:
                              "override any of them")
     add_compile_cache_flag(parser)
     add_verbose_flag(parser)
+    add_distributed_flags(parser)
     args = parser.parse_args(argv)
     apply_compile_cache(parser, args)
     quiet_library_logs(args.verbose)
@@ -70,10 +95,13 @@ def _main(argv: list[str]) -> int:
     except NothingToDo as err:
         print(f"nothing to do: {err}")
         return 0
-    except CheckpointError as err:
+    except (CheckpointError, DeviceError) as err:
         parser.exit(2, f"train.py: error: {' '.join(str(err).split())}\n")
     except TrainingDiverged as err:
         parser.exit(3, f"train.py: training diverged: {err}\n")
+    if jax.process_index() != 0:  # process 0 alone reports
+        return 128 + signal.Signals[result.stopped_by] if result.stopped_by in (
+            "SIGINT", "SIGTERM") else 0
     if result.stopped_by in ("SIGINT", "SIGTERM"):
         print(f"stopped by {result.stopped_by} at {result.env_steps:,} env steps; resume "
               f"with: python train.py --run-dir {shlex.quote(str(result.run_dir))} --resume",

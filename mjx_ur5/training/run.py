@@ -27,6 +27,7 @@ from mjx_ur5.checkpoints import (
     CheckpointError,
     ResumeRefused,
     locate,
+    newest_config,
     read_config,
     restore_newest,
     set_aside_newer,
@@ -39,6 +40,17 @@ from mjx_ur5.jsonutil import clean_json
 from mjx_ur5.learner.agent import policy_fn
 from mjx_ur5.training.loop import TrainState, make_iteration, plan_train_state
 from mjx_ur5.training.records import METRICS_CSV, MetricsLog, plot_curves
+from mjx_ur5.training.sharding import (
+    agree,
+    barrier,
+    first_local,
+    is_primary,
+    local_shapes,
+    make_mesh,
+    make_sharded_iteration,
+    plan_sharded_train_state,
+    resolve_devices,
+)
 
 # Fields that may differ between a run and its resumption; all others must match.
 RESUMABLE_FIELDS = {"total_env_steps", "run_dir", "resume", "progress", "eval_every",
@@ -55,6 +67,7 @@ class NothingToDo(Exception):
 
 
 STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
+STOPS = ("budget", "time_limit", "stop_when", "SIGINT", "SIGTERM")  # TrainResult.stopped_by
 
 
 @dataclasses.dataclass
@@ -101,7 +114,16 @@ def make_evaluator(env, cfg: RunConfig):
     return jax.jit(evaluate)
 
 
+def _check_devices(saved: int, given: int) -> None:
+    if saved != given:
+        raise ResumeRefused(
+            f"cannot resume: the checkpoint was trained on {saved} device(s) and this run asks "
+            f"for {given}; its env states and replay buffer are split per device, so resume "
+            f"with --devices {saved}")
+
+
 def _check_resumable(saved: RunConfig, cfg: RunConfig) -> None:
+    _check_devices(saved.train.devices, cfg.train.devices)
     for part in ("env", "learner", "train"):
         a, b = dataclasses.asdict(getattr(saved, part)), dataclasses.asdict(getattr(cfg, part))
         diff = [k for k in a if a[k] != b[k] and k not in RESUMABLE_FIELDS]
@@ -132,11 +154,21 @@ def _train(cfg: RunConfig, log, stop_when, stop: _StopSignals) -> TrainResult:
     elif (run_dir / "checkpoints").exists():
         raise CheckpointError(f"{run_dir} already holds a run; pass --resume to continue it "
                               f"or choose another --run-dir (nothing was overwritten)")
-    cfg = dataclasses.replace(cfg, train=dataclasses.replace(tc, run_dir=str(run_dir)))
+    tc = dataclasses.replace(tc, run_dir=str(run_dir), devices=resolve_devices(tc.devices))
+    cfg = dataclasses.replace(cfg, train=tc)
+    barrier("mjx_ur5: run directory checked")  # before any process writes into it
+    if not is_primary():  # process 0 alone logs and writes the run's files
+        log = _quiet
 
     env = make_env(cfg.env)
     t_start = time.time()
-    state_shape, build_state = plan_train_state(env, cfg)
+    if tc.resume:  # before looking for the devices
+        _check_devices(newest_config(run_dir).train.devices, tc.devices)
+    mesh = make_mesh(tc.devices) if tc.devices > 1 else None
+    if mesh is None:
+        state_shape, build_state = plan_train_state(env, cfg)
+    else:
+        state_shape, build_state = plan_sharded_train_state(env, cfg, mesh)
     resume_step = state = None
     wall_before = 0.0  # the restored checkpoint's wall_seconds: the timeline continues from it
     if tc.resume:
@@ -166,10 +198,19 @@ def _train(cfg: RunConfig, log, stop_when, stop: _StopSignals) -> TrainResult:
                 f"{moved[0].parent}")
         log(f"resumed {run_dir} at {resume_step:,} env steps")
     else:
-        run_dir.mkdir(parents=True, exist_ok=True)
+        if is_primary():
+            run_dir.mkdir(parents=True, exist_ok=True)
+        barrier("mjx_ur5: run directory made")
         checkpointer = Checkpointer(run_dir, tc.keep_checkpoints)
-    (run_dir / "config.json").write_text(cfg.dumps())
-    iteration = make_iteration(env, cfg)
+    if is_primary():
+        (run_dir / "config.json").write_text(cfg.dumps())
+    iteration = make_iteration(env, cfg) if mesh is None else \
+        make_sharded_iteration(env, cfg, mesh)
+    # The held-out evaluation runs on one device (process 0's first), on a copy of the
+    # replicated policy.
+    eval_shape = (state_shape.policy, state_shape.normalizer)
+    if mesh is not None:
+        eval_shape = local_shapes(eval_shape)
 
     t0 = time.time()
     # Worker threads build the evaluator (its held-out keys, then its program), the initial
@@ -178,9 +219,10 @@ def _train(cfg: RunConfig, log, stop_when, stop: _StopSignals) -> TrainResult:
     # first evaluation waits for its program, the first iteration for the state and the log.
     with concurrent.futures.ThreadPoolExecutor(max_workers=3) as pool:
         evaluator_future = pool.submit(lambda: make_evaluator(env, cfg).lower(
-            state_shape.policy, state_shape.normalizer).compile())
+            *eval_shape).compile())
         state_future = pool.submit(build_state) if state is None else None
-        metrics_future = pool.submit(MetricsLog, run_dir, resume_step)
+        metrics_future = pool.submit(MetricsLog if is_primary() else _NoMetrics, run_dir,
+                                     resume_step)
         iteration = iteration.lower(state_shape).compile()
         if state_future is not None:
             state = state_future.result()
@@ -189,14 +231,36 @@ def _train(cfg: RunConfig, log, stop_when, stop: _StopSignals) -> TrainResult:
         log(f"compiled the training iteration in {compile_seconds:.1f} s, the initial state "
             f"beside it ({jax.default_backend()}, {tc.num_envs} envs, {tc.steps_per_iteration} "
             f"steps and {tc.updates_per_iteration} updates per iteration)")
+        if mesh is not None:
+            log(f"data-parallel over {tc.devices} devices ({jax.process_count()} process(es)): "
+                f"{tc.num_envs // tc.devices} envs, a buffer of {tc.buffer_size // tc.devices:,} "
+                f"and {tc.batch_size // tc.devices} transitions per update on each")
         if tc.policy_average > 0:
             log(f"saving a moving average of the actor ({tc.policy_average:g} per iteration: "
                 f"about the last {tc.policy_average_horizon:,.0f} env steps)")
         result = _loop(cfg, state, iteration, evaluator_future, checkpointer, metrics_log,
                        run_dir, t_start, t0, compile_seconds, log, stop_when, stop,
                        wall_before)
-    write_summary(run_dir, result)
+    if is_primary():
+        write_summary(run_dir, result)
     return result
+
+
+def _quiet(*_args) -> None:
+    """The log of a process other than 0."""
+
+
+class _NoMetrics:
+    """The metrics log of a process other than 0: writes nothing."""
+
+    def __init__(self, *_args):
+        pass
+
+    def write(self, row: dict) -> None:
+        pass
+
+    def close(self) -> None:
+        pass
 
 
 def write_summary(run_dir: Path, result: TrainResult) -> Path:
@@ -274,7 +338,8 @@ def _loop(cfg, state, iteration, evaluator_future, checkpointer, metrics_log, ru
     ckpt_every = max(1, tc.checkpoint_every // per_iter)
     deadline = t0 + 60 * tc.time_limit_minutes if tc.time_limit_minutes else math.inf
 
-    bar = _progress(tc, done_iters * per_iter)
+    bar = _progress(tc, done_iters * per_iter) if is_primary() else None
+    sharded = tc.devices > 1
     window: list[dict] = []
     last_eval = {"success_rate": math.nan, "pose_success_rate": math.nan,
                  "final_distance": math.nan}
@@ -315,13 +380,17 @@ def _loop(cfg, state, iteration, evaluator_future, checkpointer, metrics_log, ru
             # A stop by signal evaluates only with an evaluator already compiled.
             evaluating = done_iters % eval_every == 0 or (
                 final and (stop.signum is None or evaluator_future.done()))
-            if evaluating:
+            if evaluating and is_primary():
                 if evaluate_c is None:
                     evaluate_c = evaluator_future.result()
-                last_eval = jax.device_get(evaluate_c(state.policy,
-                                                      state.normalizer))
+                policy = (state.policy, state.normalizer)
+                last_eval = jax.device_get(evaluate_c(*(first_local(policy) if sharded
+                                                        else policy)))
                 if not final and stop_when is not None and stop_when(last_eval):
                     final, stopped_by = True, "stop_when"
+            if jax.process_count() > 1:  # every process stops where process 0 does
+                final, code = agree(final, STOPS.index(stopped_by))
+                stopped_by = STOPS[code]
             if done_iters % log_every == 0 or done_iters % eval_every == 0 or final:
                 now = time.time()
                 row = _row(window, env_steps, wall_before + now - t_start, now - t_window,
@@ -350,7 +419,8 @@ def _loop(cfg, state, iteration, evaluator_future, checkpointer, metrics_log, ru
     if stopped_by == "time_limit":
         log(f"stopped at the time limit of {tc.time_limit_minutes} min")
     try:
-        plot_curves(run_dir)
+        if is_primary():
+            plot_curves(run_dir)
     except ImportError as err:  # matplotlib is a dependency; a bare GPU image may lack it
         log(f"no plots: {err}")
     step = int(state.env_steps)
