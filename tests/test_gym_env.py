@@ -125,6 +125,7 @@ def _gl_available() -> bool:
                     reason="needs off-screen OpenGL (MUJOCO_GL=egl or osmesa)")
 def test_rgb_array_rendering():
     env = gymnasium.make(ENV_ID, render_mode="rgb_array")
+    check_env(env.unwrapped)  # the render checks included
     env.reset(seed=0)
     frame = env.render()
     assert frame.shape == (480, 640, 3) and frame.dtype == np.uint8 and frame.std() > 0
