@@ -10,7 +10,6 @@ The submodules import gymnasium; this package itself imports nothing heavy.
 """
 
 ENV_ID = "mjx_ur5/UR5Reach-v0"
-VECTOR_ENV_ID = "mjx_ur5/UR5Reach-v0"  # the same id: gymnasium.make_vec(..., "vector_entry_point")
 
 
 def register() -> bool:
