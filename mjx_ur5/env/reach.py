@@ -75,7 +75,10 @@ class UR5Reach(Env):
     def __init__(self, cfg: EnvConfig | None = None):
         self.cfg = cfg = cfg or EnvConfig()
         self.mj_model = load_model(cfg)
-        self.mjx_model = mjx.put_model(self.mj_model)
+        # On this process's first device: MJX's own default, jax.devices()[0], belongs to
+        # process 0 in a multi-process run (the same device in a single-process one).
+        device = jax.local_devices()[0]
+        self.mjx_model = mjx.put_model(self.mj_model, device=device)
         m = self.mj_model
 
         def joint_id(name):
@@ -102,7 +105,7 @@ class UR5Reach(Env):
         self._high = jnp.asarray(cfg.allowable_high, dtype=jnp.float32)
         self._held = jnp.asarray(cfg.held_positions, dtype=jnp.float32)
         self._max_step = cfg.max_joint_speed * cfg.control_dt
-        self._data0 = mjx.make_data(self.mjx_model)
+        self._data0 = mjx.make_data(self.mjx_model, device=device)
 
     # --- Brax Env interface -------------------------------------------------------------
     @property
