@@ -20,12 +20,14 @@ equal (tests/test_sharding.py tests both):
 
   identical      the initial state (parameters, optimisers, env states, normaliser); the
                  exploration noise and warm-up actions of every env (each device draws the
-                 whole batch's noise from the shared key and keeps its rows), hence, before
-                 learning starts, every env's trajectory and the stored transitions (the
-                 buffer holds the same rows, grouped by device)
-  same maths     one update on the D shares of a minibatch equals (to rounding) the
-                 single-device update on the whole minibatch; the normaliser's statistics
-                 equal (to rounding) those of the single-device run
+                 whole batch's noise from the shared key and keeps its rows); in the
+                 warm-up, the observations, rewards and stored transitions (the buffer holds
+                 the same rows, grouped by device)
+  same maths     the physics state behind those observations agrees to rounding (XLA
+                 vectorises n envs and num_envs envs apart), so trajectories may part at
+                 rounding level later; one update on the D shares of a minibatch equals (to
+                 rounding) the single-device update on the whole minibatch; the normaliser's
+                 statistics equal (to rounding) those of the single-device run
   statistical    which transitions a minibatch holds (batch_size / D uniform draws from each
                  shard rather than batch_size from the whole buffer) and the TD3 smoothing
                  noise use other keys, so once updates begin the runs are two samples of the
