@@ -41,6 +41,7 @@ from mjx_ur5.learner.agent import policy_fn
 from mjx_ur5.training.loop import TrainState, make_iteration, plan_train_state
 from mjx_ur5.training.records import METRICS_CSV, MetricsLog, plot_curves
 from mjx_ur5.training.sharding import (
+    DeviceError,
     agree,
     barrier,
     first_local,
@@ -154,7 +155,11 @@ def _train(cfg: RunConfig, log, stop_when, stop: _StopSignals) -> TrainResult:
     elif (run_dir / "checkpoints").exists():
         raise CheckpointError(f"{run_dir} already holds a run; pass --resume to continue it "
                               f"or choose another --run-dir (nothing was overwritten)")
-    tc = dataclasses.replace(tc, run_dir=str(run_dir), devices=resolve_devices(tc.devices))
+    devices = resolve_devices(tc.devices)
+    try:
+        tc = dataclasses.replace(tc, run_dir=str(run_dir), devices=devices)
+    except ValueError as err:  # --devices 0 found a count that the sizes do not divide by
+        raise DeviceError(f"{err} (--devices {tc.devices} found {devices} devices)") from err
     cfg = dataclasses.replace(cfg, train=tc)
     barrier("mjx_ur5: run directory checked")  # before any process writes into it
     if not is_primary():  # process 0 alone logs and writes the run's files
