@@ -43,6 +43,10 @@ import time
 from pathlib import Path
 from typing import Any
 
+if __package__ in (None, ""):   # run as a script (and as its workers): the repo root on the path
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+from benchmarks.argsplit import split_groups  # noqa: E402
+
 THRESHOLDS = (0.9, 0.95, 0.99)
 OURS = ("ddpg", "td3")
 BRAX = ("ppo", "sac")
@@ -51,27 +55,6 @@ T0_ENV = "MJX_UR5_RACE_T0"  # time.time() just before the worker process was sta
 
 
 # --- the parent: one fresh process per trainer ------------------------------------------------
-def split_variants(argv: list[str]) -> tuple[list[str], list[tuple[str, list[str]]]]:
-    """Own flags, then ('--variant NAME -- flags...')* groups."""
-    own, variants, i = [], [], 0
-    while i < len(argv):
-        if argv[i] != "--variant":
-            own.append(argv[i])
-            i += 1
-            continue
-        if i + 1 >= len(argv):
-            raise ValueError("--variant needs a NAME")
-        name, j = argv[i + 1], i + 2
-        if j < len(argv) and argv[j] == "--":
-            j += 1
-        k = j
-        while k < len(argv) and argv[k] != "--variant":
-            k += 1
-        variants.append((name, argv[j:k]))
-        i = k
-    return own, variants
-
-
 def plan(trainers: list[str], variants: list[tuple[str, list[str]]],
          seeds: list[int]) -> list[dict[str, Any]]:
     """The race's entries in running order: every trainer and variant for each seed."""
@@ -125,7 +108,7 @@ def summary_line(r: dict) -> str:
 
 
 def parent(argv: list[str]) -> None:
-    own, variants = split_variants(argv)
+    own, variants = split_groups(argv, "--variant")
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--out", type=Path, required=True, help="folder for the JSON and the plot")
     p.add_argument("--trainers", nargs="*", choices=(*OURS, *BRAX), default=["ddpg", "ppo"],
@@ -348,7 +331,6 @@ def _split_dashdash(argv: list[str]) -> tuple[list[str], list[str]]:
 
 
 if __name__ == "__main__":
-    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # find benchmarks/ as a package
     if "--worker" in sys.argv[1:]:
         worker(sys.argv[1:])
     elif sys.argv[1:2] == ["--replot"] and len(sys.argv) == 3:

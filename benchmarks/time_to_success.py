@@ -34,6 +34,7 @@ import jax
 import mjx_ur5  # noqa: F401  (XLA flag before JAX starts)
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # run as a script: find benchmarks/
+from benchmarks.argsplit import split_groups  # noqa: E402
 from benchmarks.provenance import TRAINING_PACKAGES, device_info, versions  # noqa: E402
 from benchmarks.report import first_crossings  # noqa: E402
 from mjx_ur5.cli import build_parser, config_from_args  # noqa: E402
@@ -96,29 +97,8 @@ def _fmt(hit: dict | None) -> str:
     return "-" if hit is None else f"{hit['wall_s']:.0f} s"
 
 
-def split_trainers(argv: list[str]) -> tuple[list[str], list[tuple[str, list[str]]]]:
-    """Own flags, then ('--trainer NAME -- flags...')* groups."""
-    own, trainers = [], []
-    i = 0
-    while i < len(argv):
-        if argv[i] == "--trainer":
-            name = argv[i + 1]
-            j = i + 2
-            if j < len(argv) and argv[j] == "--":
-                j += 1
-            k = j
-            while k < len(argv) and argv[k] != "--trainer":
-                k += 1
-            trainers.append((name, argv[j:k]))
-            i = k
-        else:
-            own.append(argv[i])
-            i += 1
-    return own, trainers
-
-
 def main(argv: list[str]) -> None:
-    own, trainers = split_trainers(argv)
+    own, trainers = split_groups(argv, "--trainer")
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--json", required=True)
     p.add_argument("--minutes", type=float, default=1.0)

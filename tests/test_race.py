@@ -5,17 +5,18 @@ from __future__ import annotations
 import pytest
 
 from benchmarks import race
+from benchmarks.argsplit import split_groups
 
 
 def test_variants_are_split_from_the_race_flags():
-    own, variants = race.split_variants(
+    own, variants = split_groups(
         ["--out", "x", "--variant", "wide", "--", "--num-envs", "16384", "--variant", "few",
-         "--updates-per-step", "2", "--seeds", "0"])
+         "--updates-per-step", "2", "--seeds", "0"], "--variant")
     assert own == ["--out", "x"]
     assert variants == [("wide", ["--num-envs", "16384"]),
                         ("few", ["--updates-per-step", "2", "--seeds", "0"])]
     with pytest.raises(ValueError, match="NAME"):
-        race.split_variants(["--variant"])
+        split_groups(["--variant"], "--variant")
 
 
 def test_plan_runs_every_trainer_seed_by_seed():
