@@ -201,7 +201,8 @@ GPU_DEFAULTS: dict[str, dict[str, Any]] = {
     "train": {"num_envs": 4096, "batch_size": 4096, "updates_per_step": 4.0,
               "total_env_steps": 100_000_000, "num_eval_targets": 1000,
               "eval_every": 2_000_000, "checkpoint_every": 20_000_000,
-              "exploration_noise": 0.02, "exploration_noise_max": 0.4, "policy_average": 0.2},
+              "exploration_noise": 0.02, "exploration_noise_max": 0.4, "policy_average": 0.2,
+              "devices": 0},
     "learner": {},
 }
 # Algorithm 1 as the paper states it: one env, one update of batch 512 after every env step,

@@ -46,3 +46,8 @@ def test_default_env_trains_for_pose_success():
     for preset in ("cpu", "gpu"):
         env = _config(preset).env
         assert env.success_rule == "pose" and env.orientation_penalty > 0
+
+
+def test_gpu_preset_trains_on_every_local_accelerator_and_cpu_on_one_device():
+    assert _config("gpu").train.devices == 0    # resolved to jax.device_count() at start
+    assert _config("cpu").train.devices == 1
