@@ -38,7 +38,7 @@ from mjx_ur5.evaluation.report import (
     ReportError,
     build_report,
     check_writable,
-    default_trials,
+    checked_trials,
     text_summary,
 )
 from mjx_ur5.evaluation.rollout import Trajectory
@@ -147,22 +147,13 @@ def run_episodes(env: gymnasium.Env, policy: Callable[[np.ndarray], np.ndarray],
 
 def _check_flags(args) -> tuple[int, ...]:
     n = args.num_targets
-    if n < 1:
-        raise ReportError(f"--num-targets must be >= 1, got {n}")
+    trials = checked_trials(n, args.trials)
     if args.obs_noise < 0:
         raise ReportError(f"--obs-noise must be >= 0, got {args.obs_noise}")
     if args.action_delay < 0:
         raise ReportError(f"--action-delay must be >= 0, got {args.action_delay}")
     if not args.servo_gain_scale > 0:
         raise ReportError(f"--servo-gain-scale must be > 0, got {args.servo_gain_scale}")
-    if args.trials is None:
-        trials = default_trials(n)
-    else:
-        bad = [k for k in args.trials if not 1 <= k <= n]
-        if bad:
-            raise ReportError(f"--trials {' '.join(map(str, bad))}: each must lie in [1, "
-                              f"--num-targets = {n}]")
-        trials = tuple(sorted(set(args.trials)))
     if args.json is not None:
         check_writable(args.json)
     return trials

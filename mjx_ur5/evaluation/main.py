@@ -36,7 +36,7 @@ from mjx_ur5.evaluation.report import (
     check_comparable,
     check_targets,
     check_writable,
-    default_trials,
+    checked_trials,
     markdown_comparison,
     read_json,
     text_summary,
@@ -98,17 +98,7 @@ def _one_line(err: Exception, limit: int = 400) -> str:
 
 def _check_flags(args: argparse.Namespace) -> tuple[int, ...]:
     """The trial counts to report; ReportError for flag values that cannot work."""
-    n = args.num_targets
-    if n < 1:
-        raise ReportError(f"--num-targets must be >= 1, got {n}")
-    if args.trials is None:
-        trials = default_trials(n)
-    else:
-        bad = [k for k in args.trials if not 1 <= k <= n]
-        if bad:
-            raise ReportError(f"--trials {' '.join(map(str, bad))}: each must lie in [1, "
-                              f"--num-targets = {n}]")
-        trials = tuple(sorted(set(args.trials)))
+    trials = checked_trials(args.num_targets, args.trials)
     if args.json is not None:
         check_writable(args.json)
     if args.render is not None:

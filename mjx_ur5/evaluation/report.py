@@ -49,6 +49,20 @@ def default_trials(num_targets: int) -> tuple[int, ...]:
     return tuple(k for k in TABLE_1_TRIALS if k <= num_targets)
 
 
+def checked_trials(num_targets: int, trials: Sequence[int] | None) -> tuple[int, ...]:
+    """The trial counts a report on ``num_targets`` episodes gives (``default_trials`` when
+    None); ReportError naming the flag for a target count or trial count that cannot work."""
+    if num_targets < 1:
+        raise ReportError(f"--num-targets must be >= 1, got {num_targets}")
+    if trials is None:
+        return default_trials(num_targets)
+    bad = [k for k in trials if not 1 <= k <= num_targets]
+    if bad:
+        raise ReportError(f"--trials {' '.join(map(str, bad))}: each must lie in [1, "
+                          f"--num-targets = {num_targets}]")
+    return tuple(sorted(set(trials)))
+
+
 # --- the report ------------------------------------------------------------------------------
 def build_report(evaluation: Evaluation, env_cfg: EnvConfig, trials: Sequence[int], algo: str,
                  source: dict[str, Any], config: dict | None = None,
