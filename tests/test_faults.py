@@ -1,5 +1,5 @@
-"""Fault injection: damaged, truncated, partial and foreign checkpoints, and SIGINT / SIGTERM
-sent to a tiny ``train.py`` mid-run.
+"""Fault injection: damaged, truncated, partial and foreign checkpoints, SIGINT / SIGTERM
+sent to a tiny ``train.py`` mid-run, and SIGKILL while it writes a checkpoint.
 
 Every case asserts the exit status, the one-line message, no traceback, and that no earlier
 good checkpoint, metrics row or summary was lost. One uninterrupted run (``base``) is the
@@ -350,3 +350,135 @@ def test_divergence_before_any_checkpoint_says_none_was_written(tmp_path, monkey
     message = str(err.value)
     assert "no checkpoint was written before it" in message and "intact" not in message
     assert not _steps(tmp_path / "run")
+
+
+# --- SIGKILL during a save -----------------------------------------------------------------
+EXTENDED = TOTAL + 256  # the finished base run, resumed for two more checkpoints
+KILLED_AT = TOTAL + 128  # the save that SIGKILL interrupts
+# ``python -c HOLD_SAVE STEP MARKER train.py ARGS...`` runs train.py with Orbax's commit of
+# checkpoint STEP held: every file of the step is written under its temporary folder, MARKER
+# is created, and the rename that would finish the save waits (an hour) for the kill.
+HOLD_SAVE = """
+import asyncio, runpy, sys
+from pathlib import Path
+import mjx_ur5  # the CPU XLA flag before JAX starts, as train.py sets it
+from orbax.checkpoint._src.path import atomicity
+
+step, marker = sys.argv[1], Path(sys.argv[2])
+commit = atomicity.AtomicRenameTemporaryPath.finalize
+
+async def held_commit(self):
+    if self.get_final().name == step:
+        marker.write_text(str(self.get()))
+        await asyncio.sleep(3600)
+    await commit(self)
+
+atomicity.AtomicRenameTemporaryPath.finalize = held_commit
+sys.argv = sys.argv[3:]
+runpy.run_path(sys.argv[0], run_name="__main__")
+"""
+
+
+def _kill_during_save(cache: Path, run_dir: Path, step: int, *args: str) -> str:
+    """``train.py ARGS --run-dir RUN_DIR`` killed by SIGKILL while it saves checkpoint ``step``
+    (its files written, its commit held); returns what it printed."""
+    marker = run_dir.parent / f"saving-{step}"
+    log = run_dir.parent / f"killed-{step}.log"
+    with log.open("w") as out:
+        proc = subprocess.Popen([sys.executable, "-c", HOLD_SAVE, str(step), str(marker),
+                                 "train.py", *args, "--run-dir", str(run_dir)],
+                                cwd=REPO, env=_env(cache), stdout=out,
+                                stderr=subprocess.STDOUT, text=True)
+    try:
+        deadline = time.time() + 900  # a guard against a hang, not a timing requirement
+        while not marker.exists() and proc.poll() is None and time.time() < deadline:
+            time.sleep(0.2)
+        held = marker.exists()
+        proc.send_signal(signal.SIGKILL)
+        proc.wait(timeout=600)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    output = log.read_text()
+    assert held, f"the save of step {step} was never held (exit {proc.returncode}):\n" \
+                 f"{output[-3000:]}"
+    assert proc.returncode == -signal.SIGKILL, output[-3000:]
+    return output
+
+
+@pytest.fixture(scope="module")
+def killed(base, tmp_path_factory, xla_cache):
+    """The finished base run resumed to EXTENDED env steps and killed by SIGKILL during the
+    save of KILLED_AT, with a copy of what it left; then ``eval.py`` on it, then ``--resume``
+    with the same command line."""
+    root = tmp_path_factory.mktemp("sigkill")
+    run_dir = _copy(base, root / "run")
+    extend = ("--resume", "--total-env-steps", str(EXTENDED))
+    _kill_during_save(xla_cache, run_dir, KILLED_AT, *extend)
+    left = _copy(run_dir, root / "as_killed")
+    evaluated = subprocess.run([sys.executable, "eval.py", "--checkpoint", str(run_dir),
+                                "--num-targets", "4"], cwd=REPO, env=_env(xla_cache),
+                               capture_output=True, text=True, timeout=900)
+    after_eval = _digest(run_dir)
+    resumed = _train(xla_cache, *extend, "--run-dir", str(run_dir), timeout=900)
+    return SimpleNamespace(run_dir=run_dir, left=left, evaluated=evaluated,
+                           after_eval=after_eval, resumed=resumed)
+
+
+def _unfinished(run_dir: Path) -> list[str]:
+    return sorted(p.name for p in (run_dir / "checkpoints").iterdir() if "tmp" in p.name)
+
+
+def test_sigkill_during_a_save_loses_nothing_written_before_it(killed, base):
+    left = killed.left
+    assert _steps(left) == _steps(base)  # the interrupted step is not among the finished
+    assert _unfinished(left) == [f"{KILLED_AT}.orbax-checkpoint-tmp"]
+    for step in _steps(base):  # every earlier checkpoint as it was
+        assert _digest(left / "checkpoints" / str(step)) == \
+            _digest(base / "checkpoints" / str(step)), step
+    assert (left / "summary.json").read_bytes() == (base / "summary.json").read_bytes()
+    assert _rows(left)[:len(_rows(base))] == _rows(base)
+
+
+def test_eval_after_sigkill_during_a_save_uses_the_newest_good_checkpoint(killed):
+    evaluated = killed.evaluated
+    assert evaluated.returncode == 0, evaluated.stderr[-3000:]
+    assert "Traceback" not in evaluated.stdout and evaluated.stderr == "", evaluated.stderr
+    lines = evaluated.stdout.splitlines()
+    skipped = [line for line in lines if line.startswith("skipped checkpoint")]
+    assert skipped == [f"skipped checkpoint {KILLED_AT}: its save did not finish (the process "
+                       f"stopped while writing it, or is writing it now)"], lines
+    assert any(line.startswith(f"using checkpoint {TOTAL}, the newest good one")
+               for line in lines), lines
+    assert f"DDPG checkpoint {killed.run_dir.resolve()}/checkpoints/{TOTAL} " \
+           f"({TOTAL:,} env steps)" in evaluated.stdout
+    assert killed.after_eval == _digest(killed.left)  # evaluation changes nothing
+
+
+def test_resume_after_sigkill_during_a_save_redoes_the_lost_step_and_finishes(
+        killed, base, template):
+    resumed, run_dir = killed.resumed, killed.run_dir
+    assert resumed.returncode == 0, resumed.stderr[-3000:]
+    assert "Traceback" not in resumed.stdout and resumed.stderr == "", resumed.stderr
+    out = resumed.stdout
+    assert f"skipped checkpoint {KILLED_AT}: its save did not finish" in out, out
+    assert f"using checkpoint {TOTAL}, the newest good one" in out, out
+    assert f"resumed {run_dir.resolve()} at {TOTAL:,} env steps" in out, out
+    assert _steps(run_dir) == list(range(128, EXTENDED + 1, 128)) and not _unfinished(run_dir)
+    for step in _steps(base):
+        assert _digest(run_dir / "checkpoints" / str(step)) == \
+            _digest(base / "checkpoints" / str(step)), step
+    rows = _rows(run_dir)
+    assert rows[:len(_rows(base))] == _rows(base)
+    assert [int(r["env_steps"]) for r in rows] == list(range(PER_ITER, EXTENDED + 1, PER_ITER))
+    summary = _strict_json(run_dir / "summary.json")
+    assert summary["env_steps"] == EXTENDED and summary["stopped_by"] == "budget"
+    # The interrupted save is set aside, not deleted, and the resumed run wrote the same
+    # state at its step, bit for bit.
+    aside = run_dir / UNUSABLE_DIRNAME / f"{KILLED_AT}.orbax-checkpoint-tmp"
+    assert aside.is_dir()
+    redone = shutil.copytree(aside, run_dir.parent / "interrupted" / "checkpoints" /
+                             str(KILLED_AT))
+    _tree_equal(_final_state(redone.parents[1], template, KILLED_AT),
+                _final_state(run_dir, template, KILLED_AT))

@@ -10,7 +10,8 @@ Once Orbax has finished a step, ``digests.json`` beside the items records the si
 SHA-256 of every file in them (and the run's wall time at the step); restoring verifies the
 items it reads against it. A step without that file is accepted as it is.
 ``restore_newest`` is the one rule by which ``--resume`` and ``eval.py`` choose a checkpoint:
-the newest that verifies and restores, each one skipped named in one line with its cause.
+the newest that verifies and restores, each one skipped (an unfinished save among them) named
+in one line with its cause.
 """
 
 from __future__ import annotations
@@ -246,21 +247,42 @@ def step_dirs(run_dir: str | Path) -> list[Path]:
                   key=lambda p: -int(p.name))
 
 
+_UNFINISHED = re.compile(r"(\d+)\.orbax-checkpoint-tmp")
+UNFINISHED_CAUSE = ("its save did not finish (the process stopped while writing it, or is "
+                    "writing it now)")
+
+
+def unfinished_saves(run_dir: str | Path) -> dict[int, Path]:
+    """{step: directory} of Orbax's unfinished saves in ``run_dir``'s checkpoints (the
+    ``<step>.orbax-checkpoint-tmp*`` directories a killed or running save leaves)."""
+    ckpt_dir = Path(run_dir) / CHECKPOINT_DIRNAME
+    if not ckpt_dir.is_dir():
+        return {}
+    return {int(m.group(1)): p for p in ckpt_dir.iterdir()
+            if p.is_dir() and (m := _UNFINISHED.match(p.name))}
+
+
 def restore_newest(run_dir: str | Path, restore: Callable[[int], T],
                    log: Callable[[str], None] = print) -> tuple[T, int]:
     """``(restore(step), step)`` for the newest step of ``run_dir`` where ``restore`` succeeds.
 
     ``restore`` raises CheckpointError for a checkpoint it cannot use (partial, damaged,
-    unreadable, foreign); each such step is logged in one line with its cause and the next
-    older one is tried, and a fallback is logged in one line. ResumeRefused ends the search.
-    CheckpointError, listing every step's cause, when no step can be used.
+    unreadable, foreign); each such step, and each unfinished save newer than the step used,
+    is logged in one line with its cause and the next older one is tried, and a fallback is
+    logged in one line. ResumeRefused ends the search. CheckpointError, listing every step's
+    cause, when no step can be used.
     """
     ckpt_dir = Path(run_dir).resolve() / CHECKPOINT_DIRNAME
     steps = [int(p.name) for p in step_dirs(run_dir)]
     if not steps:
         raise CheckpointError(f"{ckpt_dir} holds no finished checkpoint")
+    unfinished = set(unfinished_saves(run_dir)) - set(steps)
     causes = []
-    for step in steps:
+    for step in sorted({*steps, *unfinished}, reverse=True):
+        if step in unfinished:
+            log(f"skipped checkpoint {step}: {UNFINISHED_CAUSE}")
+            causes.append(f"{step}: {UNFINISHED_CAUSE}")
+            continue
         try:
             value = restore(step)
         except ResumeRefused:
@@ -280,13 +302,13 @@ UNUSABLE_DIRNAME = "unusable_checkpoints"
 
 
 def set_aside_newer(run_dir: str | Path, step: int) -> list[Path]:
-    """Move the step directories of ``run_dir`` newer than ``step`` (those ``restore_newest``
-    skipped) into ``run_dir/unusable_checkpoints/``, so that a run resumed from ``step``
-    writes those steps anew; returns where they went."""
+    """Move the step directories and unfinished saves of ``run_dir`` newer than ``step``
+    (those ``restore_newest`` skipped) into ``run_dir/unusable_checkpoints/``, so that a run
+    resumed from ``step`` writes those steps anew; returns where they went."""
     moved = []
-    for step_dir in step_dirs(run_dir):
-        if int(step_dir.name) <= step:
-            break
+    newer = [*(p for p in step_dirs(run_dir) if int(p.name) > step),
+             *(p for s, p in unfinished_saves(run_dir).items() if s > step)]
+    for step_dir in newer:
         target = Path(run_dir) / UNUSABLE_DIRNAME / step_dir.name
         n = 1
         while target.exists():
