@@ -114,6 +114,37 @@ def reach_down_ik(
     return np.array(solutions).reshape(-1, 6)
 
 
+def reach_down_branches(position, xp=np, tool_length: float = GRIPPER_LENGTH):
+    """``reach_down_ik`` as fixed-size arrays, for numpy or ``jax.numpy`` (jit and vmap).
+
+    Returns (q (4, 6), reachable (4,)): the four branches (pan forward/backward x elbow
+    up/down) in ``reach_down_ik``'s order, each row meaningful only where ``reachable``; the
+    angles are not wrapped (each joint's 2 pi equivalents are the caller's choice).
+    """
+    px, py, pz = position[0], position[1], position[2]
+    d4 = DH_D[3]
+    l2, l3 = -DH_A[1], -DH_A[2]
+    rho2 = px * px + py * py
+    lateral = xp.sqrt(xp.maximum(rho2 - d4 * d4, 0.0))
+    base_angle = xp.arctan2(py, px)
+    rows, ok = [], []
+    for sign in (1.0, -1.0):
+        forward = sign * lateral
+        q1 = base_angle - xp.arctan2(-d4 + 0.0 * forward, forward)
+        u = -(forward + DH_D[4])
+        v = pz + DH_D[5] + tool_length - DH_D[0]
+        c3 = (u * u + v * v - l2 * l2 - l3 * l3) / (2 * l2 * l3)
+        s3_abs = xp.sqrt(xp.maximum(1.0 - c3 * c3, 0.0))
+        for s3 in (s3_abs, -s3_abs):
+            phi3 = xp.arctan2(s3, c3)
+            phi2 = xp.arctan2(v, u) - xp.arctan2(l3 * s3, l2 + l3 * c3)
+            q2, q3 = -phi2, -phi3
+            rows.append(xp.stack([q1, q2, q3, -xp.pi / 2 - q2 - q3, -xp.pi / 2 + 0.0 * q1,
+                                  0.0 * q1]))
+            ok.append((rho2 >= d4 * d4) & (xp.abs(c3) <= 1.0))
+    return xp.stack(rows), xp.stack(ok)
+
+
 def task_sites(q, xp=np, tool_length: float = GRIPPER_LENGTH):
     """The poses the reach task reads, for joint angles ``q`` (6,) in numpy or ``jax.numpy``.
 

@@ -87,6 +87,26 @@ class EnvConfig:
     min_start_distance: float = 0.1
     """Targets closer than this to the start pose's end effector are redrawn."""
 
+    # Obstacle scenes only (geoms named obstacle*; docs/task.md, "Obstacle scenes"): collisions
+    # of the arm with the obstacles and the table are checked after every physics substep.
+    collision_margin: float = 0.005
+    """A pose collides when any arm capsule comes closer than this to an obstacle or the
+    table; it covers the arm's travel between two substep checks (at most ~5 mm at the
+    servos' top speed). A collision ends the episode as a failure."""
+    collision_penalty: float = 1.0
+    """r_c: penalty on the step that collides (the obstacle scenes' fifth reward term)."""
+    clearance_penalty: float = 0.0
+    """k_c: a dense term -k_c (1 - c / c_d) on every step whose clearance c is below
+    ``clearance_distance`` c_d (0 switches it off)."""
+    clearance_distance: float = 0.05
+    """c_d: clearance below which ``clearance_penalty`` applies, m."""
+    obstacle_radius: tuple[float, float] = (0.3, 0.65)
+    """Randomised scenes: range of a box's horizontal distance from the base axis."""
+    obstacle_half_width: tuple[float, float] = (0.03, 0.08)
+    """Randomised scenes: range of a box's half widths (each horizontal side apart)."""
+    obstacle_height: tuple[float, float] = (0.1, 0.45)
+    """Randomised scenes: range of a box's height; every box stands on the table."""
+
     def __post_init__(self) -> None:
         validate(self)
 
@@ -129,7 +149,8 @@ def validate(cfg: EnvConfig) -> None:
         if not getattr(cfg, field) > 0:
             raise ValueError(f"{field} must be > 0, got {getattr(cfg, field)}")
     non_negative = ("start_noise", "arrive_reward", "orientation_reward", "orientation_penalty",
-                    "smoothness_penalty", "min_start_distance")
+                    "smoothness_penalty", "min_start_distance", "collision_margin",
+                    "collision_penalty", "clearance_penalty")
     for field in non_negative:
         if getattr(cfg, field) < 0:
             raise ValueError(f"{field} must be >= 0, got {getattr(cfg, field)}")
@@ -137,10 +158,15 @@ def validate(cfg: EnvConfig) -> None:
         value = getattr(cfg, field)
         if not isinstance(value, int) or value < 1:
             raise ValueError(f"{field} must be a positive integer, got {value!r}")
-    for field in ("target_radius", "target_height", "target_azimuth"):
+    if not cfg.clearance_distance > 0:
+        raise ValueError(f"clearance_distance must be > 0, got {cfg.clearance_distance}")
+    for field in ("target_radius", "target_height", "target_azimuth", "obstacle_radius",
+                  "obstacle_half_width", "obstacle_height"):
         lo, hi = getattr(cfg, field)
         if not lo < hi:
             raise ValueError(f"workspace {field} = ({lo}, {hi}) is empty: need low < high")
+    if cfg.obstacle_half_width[0] <= 0 or cfg.obstacle_height[0] <= 0:
+        raise ValueError("obstacle_half_width and obstacle_height must be positive")
     if cfg.target_radius[0] <= 0:
         raise ValueError("target_radius must be positive")
     if cfg.target_azimuth[1] - cfg.target_azimuth[0] > 2 * math.pi + 1e-9:

@@ -10,7 +10,16 @@ One environment is pure functions of (model, data); batches come from ``jax.vmap
   [13:16] goal - wrist 2, m
   [16]    |goal - end effector| (d_c), m
 
-Reward r = r_d + r_o + r_a + r_k (eqs. 1-5), each term in ``state.metrics``. Success follows
+Reward r = r_d + r_o + r_a + r_k (eqs. 1-5), each term in ``state.metrics``.
+
+Obstacle scenes (geoms named ``obstacle*``; docs/task.md, "Obstacle scenes") add to this:
+the observation goes on with 8 values per obstacle (``obstacles.observe``: centre, half sizes,
+cos and sin of yaw), ``info['obstacles']`` holds the episode's boxes (K, 7), the arm's
+clearance to them and to the table is checked after every physics substep, a collision
+(clearance below ``collision_margin``) ends the episode as a failure with a fifth reward term
+r_c (``collision_reward``), and every reset draws its target (and a randomised scene its
+boxes) until the start pose is clear and the target has a clear tool-down IK pose in range
+(``info['target_valid']`` is 0 for the rare reset where no draw passed). Success follows
 ``EnvConfig.success_rule``: 'pose' needs arrival (d_c < r_ah) with the tool within o_th of
 straight down at the same step, 'arrive' arrival alone; success terminates the episode and
 earns r_a. ``state.metrics`` reports both ``arrived`` and ``pose_success`` whatever the rule.
@@ -30,7 +39,7 @@ from brax.envs.base import Env, State
 from mujoco import mjx
 
 from mjx_ur5 import kinematics
-from mjx_ur5.env import targets
+from mjx_ur5.env import obstacles, targets
 from mjx_ur5.env.config import ARM_JOINTS, EnvConfig, scene_path
 from mjx_ur5.env.success import DOWN, success_flags
 
@@ -44,6 +53,11 @@ OBS_SLICES = {
     "goal_distance": slice(16, 17),
 }
 REWARD_TERMS = ("distance_reward", "orientation_reward", "arrive_reward", "smoothness_reward")
+COLLISION_TERM = "collision_reward"   # r_c, obstacle scenes only
+# Draws per reset in obstacle scenes: target candidates per layout, and layouts (randomised
+# scenes); the first clear pair is used.
+_TARGET_DRAWS = 4
+_LAYOUT_DRAWS, _LAYOUT_TARGET_DRAWS = 2, 2
 
 
 def load_model(cfg: EnvConfig) -> mujoco.MjModel:
@@ -106,11 +120,30 @@ class UR5Reach(Env):
         self._held = jnp.asarray(cfg.held_positions, dtype=jnp.float32)
         self._max_step = cfg.max_joint_speed * cfg.control_dt
         self._data0 = mjx.make_data(self.mjx_model, device=device)
+        self._init_obstacles()
+
+    def _init_obstacles(self) -> None:
+        cfg = self.cfg
+        raw = mujoco.MjModel.from_xml_path(str(scene_path(cfg)))
+        self.scene_obstacles = obstacles.SceneObstacles.from_model(raw)
+        self.has_obstacles = self.scene_obstacles.any
+        if not self.has_obstacles:
+            return
+        default = EnvConfig()
+        if (cfg.actuated_joints, cfg.held_joints, cfg.held_positions) != \
+                (default.actuated_joints, default.held_joints, default.held_positions):
+            raise ValueError("obstacle scenes need the default actuated and held joints "
+                             "(target checks use the 4-joint tool-down IK)")
+        self.arm_geometry = obstacles.ArmGeometry.from_model(raw)
+        self._static_boxes = jnp.asarray(self.scene_obstacles.static, jnp.float32)
+        self._num_random = len(self.scene_obstacles.random_names)
+        self._table_top = self.scene_obstacles.table_top
 
     # --- Brax Env interface -------------------------------------------------------------
     @property
     def observation_size(self) -> int:
-        return OBS_SIZE
+        extra = self.scene_obstacles.count if self.has_obstacles else 0
+        return OBS_SIZE + obstacles.OBS_PER_OBSTACLE * extra
 
     @property
     def action_size(self) -> int:
@@ -127,22 +160,35 @@ class UR5Reach(Env):
         qpos = self._data0.qpos.at[self._q_index].set(q).at[self._held_q_index].set(self._held)
         data = self._data0.replace(qpos=qpos, ctrl=self._ctrl(self._data0.ctrl, q))
         data = self._kinematics(data)
-        target = targets.sample_target(k_target, self.cfg, data.site_xpos[self._ee])
-        data = data.replace(mocap_pos=data.mocap_pos.at[0].set(target))
+        extra_info = {}
+        if self.has_obstacles:
+            target, boxes, valid, clear = self._draw_clear_episode(k_target, data)
+            mocap = data.mocap_pos
+            if self._num_random:
+                mocap = mocap.at[self.scene_obstacles.random_mocap].set(
+                    boxes[-self._num_random:, :3])
+            data = data.replace(mocap_pos=mocap.at[0].set(target))
+            extra_info = {"obstacles": boxes, "target_valid": valid}
+        else:
+            target = targets.sample_target(k_target, self.cfg, data.site_xpos[self._ee])
+            data = data.replace(mocap_pos=data.mocap_pos.at[0].set(target))
         distance = self._distance(data)
         zero = jnp.zeros(())
         metrics = {name: zero for name in REWARD_TERMS}
         metrics.update(distance=distance, orientation_error=self._orientation_error(data),
                        success=zero, arrived=zero, pose_success=zero, limit_stops=zero)
+        if self.has_obstacles:
+            metrics.update({COLLISION_TERM: zero, "collision": zero, "clearance": clear})
         info = {
             "rng": k_next,          # (2,) key of the next automatic reset
             "step": jnp.zeros((), jnp.int32),
             "joint_target": q,      # (n_actuated,) rate-limited servo targets
             "distance": distance,   # d_c of this state, the next step's d_p
             "truncation": zero,     # 1.0 when the episode ended on the time limit
-            "terminated": zero,     # 1.0 when the episode ended by success (success_rule)
+            "terminated": zero,     # 1.0 when the episode ended by success or collision
+            **extra_info,
         }
-        return State(data, self._obs(data), zero, zero, metrics, info)
+        return State(data, self._observe(data, info), zero, zero, metrics, info)
 
     def step(self, state: State, action: jax.Array) -> State:
         """One control step of ``control_dt``: servo targets from ``action``, then physics."""
@@ -161,28 +207,52 @@ class UR5Reach(Env):
                                                self._max_step)
         data = state.pipeline_state.replace(ctrl=self._ctrl(state.pipeline_state.ctrl,
                                                             joint_target))
-        data = jax.lax.fori_loop(0, cfg.physics_substeps,
-                                 lambda _, d: mjx.step(self.mjx_model, d), data)
-        data, stops = self._hard_stop(data)
+        if self.has_obstacles:
+            boxes = state.info["obstacles"]
+
+            def substep(_, carry):
+                d, c = carry
+                d = mjx.step(self.mjx_model, d)
+                return d, jnp.minimum(c, self._clearance(d.qpos, boxes))
+
+            data, clear = jax.lax.fori_loop(0, cfg.physics_substeps, substep,
+                                            (data, jnp.asarray(jnp.inf, jnp.float32)))
+            data, stops = self._hard_stop(data)
+            clear = jnp.minimum(clear, self._clearance(data.qpos, boxes))
+        else:
+            data = jax.lax.fori_loop(0, cfg.physics_substeps,
+                                     lambda _, d: mjx.step(self.mjx_model, d), data)
+            data, stops = self._hard_stop(data)
         data = self._kinematics(data)
 
         d_p = state.info["distance"]
         d_c = self._distance(data)
         orientation_error = self._orientation_error(data)
         terms = self.reward_terms(d_p, d_c, orientation_error)
-        reward = sum(terms[name] for name in REWARD_TERMS)
         step = state.info["step"] + 1
         arrived, pose_success, success = self.success(d_c, orientation_error)
-        terminated = success
+        extra = {}
+        if self.has_obstacles:
+            collision = (clear < cfg.collision_margin).astype(jnp.float32)
+            # A step that collides fails, whatever else it reached.
+            arrived, pose_success, success = (x * (1.0 - collision)
+                                              for x in (arrived, pose_success, success))
+            terms["arrive_reward"] = terms["arrive_reward"] * (1.0 - collision)
+            terms[COLLISION_TERM] = self.collision_reward(collision, clear)
+            extra = {"collision": collision, "clearance": clear}
+            terminated = jnp.maximum(success, collision)
+        else:
+            terminated = success
+        reward = sum(terms.values())
         truncated = (1.0 - terminated) * (step >= cfg.episode_length)
         metrics = dict(terms, distance=d_c, orientation_error=orientation_error,
                        success=success, arrived=arrived, pose_success=pose_success,
-                       limit_stops=stops)
+                       limit_stops=stops, **extra)
         info = dict(state.info, step=step, joint_target=joint_target, distance=d_c,
                     truncation=truncated, terminated=terminated)
         done = jnp.maximum(terminated, truncated)
-        return state.replace(pipeline_state=data, obs=self._obs(data), reward=reward, done=done,
-                             metrics=metrics, info=info)
+        return state.replace(pipeline_state=data, obs=self._observe(data, info), reward=reward,
+                             done=done, metrics=metrics, info=info)
 
     # --- success and reward, eqs. (1)-(5) -----------------------------------------------
     def success(self, d_c: jax.Array,
@@ -219,6 +289,67 @@ class UR5Reach(Env):
         # Strong float32 everywhere, so a state from reset() and one from step() share one
         # jit signature (a weak-typed leaf would retrace the step once).
         return {name: jnp.asarray(value, jnp.float32) for name, value in terms.items()}
+
+    def collision_reward(self, collision: jax.Array, clear: jax.Array) -> jax.Array:
+        """r_c of obstacle scenes: -r_c on a colliding step, and with ``clearance_penalty``
+        k_c > 0 also -k_c (1 - c / c_d) on every step whose clearance c is below c_d."""
+        cfg = self.cfg
+        close = jnp.clip(1.0 - clear / cfg.clearance_distance, 0.0, 1.0)
+        return jnp.asarray(-cfg.collision_penalty * collision - cfg.clearance_penalty * close,
+                           jnp.float32)
+
+    # --- obstacles ---------------------------------------------------------------------
+    def _clearance(self, qpos: jax.Array, boxes: jax.Array) -> jax.Array:
+        return obstacles.clearance(self.arm_geometry, qpos, boxes, self._table_top)
+
+    def _draw_clear_episode(self, key: jax.Array, data: mjx.Data):
+        """(target, boxes, valid, start clearance) of a reset in an obstacle scene.
+
+        Draws layouts (randomised scenes) and targets; a pair passes when the start pose is
+        clear of the layout and the target is far enough from the start and has a tool-down
+        IK pose inside the allowable ranges that is clear too. The first passing pair is
+        used; where none passes, the first draw, with ``valid`` 0.
+        """
+        cfg = self.cfg
+        k_layout, k_points = jax.random.split(key)
+        if self._num_random:
+            layouts, per_layout = _LAYOUT_DRAWS, _LAYOUT_TARGET_DRAWS
+            drawn = jax.vmap(lambda k: obstacles.sample_boxes(k, cfg, self._num_random))(
+                jax.random.split(k_layout, layouts))
+            static = jnp.broadcast_to(self._static_boxes, (layouts, *self._static_boxes.shape))
+            boxes = jnp.concatenate([static, drawn], axis=1)
+        else:
+            layouts, per_layout = 1, _TARGET_DRAWS
+            boxes = self._static_boxes[None]
+        start_clear = jax.vmap(lambda b: self._clearance(data.qpos, b))(boxes)
+        points = targets.sample_workspace_points(k_points, cfg, (layouts, per_layout))
+        far = jnp.linalg.norm(points - data.site_xpos[self._ee], axis=-1) >= \
+            cfg.min_start_distance
+
+        def goal_clear(point, b):
+            q, ok = self.tool_down_goal(point)
+            qpos = self._data0.qpos.at[self.arm_qpos_index].set(q)
+            return ok & (self._clearance(qpos, b) >= cfg.collision_margin)
+
+        reach = jax.vmap(lambda p, b: jax.vmap(goal_clear, in_axes=(0, None))(p, b))(points,
+                                                                                   boxes)
+        passed = (reach & far & (start_clear >= cfg.collision_margin)[:, None]).reshape(-1)
+        pick = jnp.argmax(passed)
+        layout = pick // per_layout
+        return (points.reshape(-1, 3)[pick], boxes[layout], passed.any().astype(jnp.float32),
+                start_clear[layout])
+
+    def tool_down_goal(self, point: jax.Array) -> tuple[jax.Array, jax.Array]:
+        """(q (6,), ok): a tool-down IK pose of the end effector at ``point`` whose actuated
+        angles have 2 pi equivalents inside the allowable ranges (ok False if none)."""
+        branches, reachable = kinematics.reach_down_branches(point, jnp)
+        low, high = self._low, self._high
+        q4 = branches[:, :4]
+        shifted = q4 + 2 * jnp.pi * jnp.ceil((low - q4) / (2 * jnp.pi))
+        in_range = reachable & (shifted <= high).all(axis=1)
+        best = jnp.argmax(in_range)
+        q = branches[best].at[:4].set(shifted[best])
+        return q, in_range.any()
 
     # --- helpers in MJX's (model, data) form --------------------------------------------
     def joint_angles(self, data: mjx.Data) -> jax.Array:
@@ -273,6 +404,11 @@ class UR5Reach(Env):
         data = data.replace(qpos=data.qpos.at[self._q_index].set(q),
                             qvel=data.qvel.at[self._v_index].set(v))
         return data, (below | above).sum().astype(jnp.float32)
+
+    def _observe(self, data: mjx.Data, info: dict) -> jax.Array:
+        if not self.has_obstacles:
+            return self._obs(data)
+        return jnp.concatenate([self._obs(data), obstacles.observe(info["obstacles"])])
 
     def _obs(self, data: mjx.Data) -> jax.Array:
         goal = self.target(data)

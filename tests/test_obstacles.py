@@ -1,0 +1,197 @@
+"""Obstacle scenes: the JAX clearance against C MuJoCo, and what the env does with it."""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+import pytest
+
+from mjx_ur5 import kinematics
+from mjx_ur5.env import make_env, obstacles
+from mjx_ur5.env.config import scene_path
+
+SCENES = ("pillar.xml", "shelf.xml", "window.xml", "clutter.xml")
+CAPSULE = int(mujoco.mjtGeom.mjGEOM_CAPSULE)
+
+
+def _model(scene):
+    return mujoco.MjModel.from_xml_path(str(scene_path(make_env().cfg.replace(scene=scene))))
+
+
+def _geom(model, name):
+    return mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, name)
+
+
+def _random_boxes(scene_obstacles, seed):
+    """A randomised layout drawn as the env draws it (none for a fixed scene)."""
+    count = len(scene_obstacles.random_names)
+    if not count:
+        return np.zeros((0, 7))
+    cfg = make_env().cfg
+    return np.asarray(obstacles.sample_boxes(jax.random.PRNGKey(seed), cfg, count))
+
+
+@pytest.mark.parametrize("scene", SCENES)
+def test_capsules_follow_c_mujoco_geoms(scene):
+    model = _model(scene)
+    data = mujoco.MjData(model)
+    arm = obstacles.ArmGeometry.from_model(model)
+    assert len(arm.capsule_names) == 8 and "base_geom" not in arm.capsule_names
+    capsules = jax.jit(arm.capsules)
+    for q in np.random.default_rng(1).uniform(-np.pi, np.pi, (20, 6)):
+        data.qpos[:6] = q
+        mujoco.mj_kinematics(model, data)
+        a, b, radius = (np.asarray(x) for x in capsules(jnp.asarray(q, jnp.float32)))
+        for i, name in enumerate(arm.capsule_names):
+            g = _geom(model, name)
+            axis = data.geom_xmat[g].reshape(3, 3)[:, 2]
+            half = model.geom_size[g, 1]
+            np.testing.assert_allclose(a[i], data.geom_xpos[g] - half * axis, atol=2e-6)
+            np.testing.assert_allclose(b[i], data.geom_xpos[g] + half * axis, atol=2e-6)
+            assert radius[i] == pytest.approx(model.geom_size[g, 0])
+
+
+@pytest.mark.parametrize("scene", SCENES)
+def test_clearance_matches_c_mujoco(scene):
+    """Capsule-box distances equal mj_geomDistance where both are apart; cylinders (taken as
+    capsules) are never farther than C MuJoCo says; every C MuJoCo contact of the arm with an
+    obstacle or the table is a collision here (no misses)."""
+    model = _model(scene)
+    data = mujoco.MjData(model)
+    arm = obstacles.ArmGeometry.from_model(model)
+    scene_obs = obstacles.SceneObstacles.from_model(model)
+    rng = np.random.default_rng(2)
+    pairs = jax.jit(lambda q, boxes: obstacles.pair_clearance(arm, q, boxes))
+    least = jax.jit(lambda q, boxes: obstacles.clearance(arm, q, boxes, scene_obs.table_top))
+    names = [*scene_obs.static_names,
+             *(mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_GEOM, g)
+               for g in scene_obs.random_geoms)]
+    model.opt.disableflags &= ~int(mujoco.mjtDisableBit.mjDSBL_CONTACT)
+    arm_geoms = {_geom(model, n) for n in arm.capsule_names}
+    obstacle_geoms = {_geom(model, n) for n in names} | {_geom(model, "table")}
+    checked = contacts = 0
+    for trial in range(60):
+        boxes = np.concatenate([scene_obs.static, _random_boxes(scene_obs, trial)])
+        obstacles.set_boxes_in_mujoco(model, data, scene_obs,
+                                      boxes[len(scene_obs.static_names):])
+        q = rng.uniform(-np.pi, np.pi, 6)
+        data.qpos[:6] = q
+        mujoco.mj_forward(model, data)
+        ours = np.asarray(pairs(jnp.asarray(q, jnp.float32), jnp.asarray(boxes, jnp.float32)))
+        for i, cap in enumerate(arm.capsule_names):
+            for k, box in enumerate(names):
+                ref = mujoco.mj_geomDistance(model, data, _geom(model, cap), _geom(model, box),
+                                             10.0, None)
+                if model.geom_type[_geom(model, cap)] == CAPSULE:
+                    if ref > 0 and ours[i, k] > 0:
+                        assert ours[i, k] == pytest.approx(ref, abs=1e-4)
+                        checked += 1
+                elif ref > 0:
+                    assert ours[i, k] <= ref + 1e-4
+        hit = any({c.geom1, c.geom2} & arm_geoms and {c.geom1, c.geom2} & obstacle_geoms
+                  for c in data.contact[:data.ncon])
+        if hit:
+            contacts += 1
+            assert float(least(jnp.asarray(q, jnp.float32), jnp.asarray(boxes, jnp.float32))) < 0
+    assert checked > 100 and contacts > 5
+
+
+def test_segment_distance_against_dense_samples():
+    rng = np.random.default_rng(3)
+    box = jnp.array([0.1, -0.2, 0.3, 0.2, 0.05, 0.3, 0.4])
+    t = jnp.linspace(0.0, 1.0, 20001)[:, None]
+    c, s = np.cos(0.4), np.sin(0.4)
+    for _ in range(50):
+        a = jnp.asarray(rng.uniform(-0.8, 0.8, 3))
+        b = a + jnp.asarray(rng.normal(0.0, 0.3, 3))
+        d = a + t * (b - a) - box[:3]
+        local = jnp.stack([c * d[:, 0] + s * d[:, 1], c * d[:, 1] - s * d[:, 0], d[:, 2]], -1)
+        want = float(obstacles.box_sdf(local, box[3:6]).min())
+        assert float(obstacles.segment_box_distance(a, b, box)) == pytest.approx(want, abs=2e-4)
+
+
+def test_reach_down_branches_match_reach_down_ik():
+    for p in np.random.default_rng(4).uniform((-0.8, -0.8, 0.0), (0.8, 0.8, 0.5), (40, 3)):
+        q, ok = kinematics.reach_down_branches(p)
+        want = kinematics.reach_down_ik(p)
+        assert ok.sum() == len(want)
+        for row in q[ok]:
+            np.testing.assert_allclose(kinematics.forward_kinematics(row)[:3, 3], p, atol=1e-9)
+            assert np.isclose(kinematics.forward_kinematics(row)[2, 2], -1.0)
+
+
+@pytest.mark.parametrize("scene", SCENES)
+def test_resets_are_clear_and_reachable(scene):
+    """Every valid reset starts clear of the obstacles and its target has a tool-down IK pose
+    in range that C MuJoCo finds free of contacts with obstacles and table."""
+    env = make_env(scene=scene)
+    assert env.has_obstacles
+    states = jax.jit(jax.vmap(env.reset))(jax.random.split(jax.random.PRNGKey(5), 64))
+    k = env.scene_obstacles.count
+    assert states.obs.shape == (64, 17 + 8 * k) and env.observation_size == 17 + 8 * k
+    assert states.info["obstacles"].shape == (64, k, 7)
+    np.testing.assert_allclose(states.obs[:, 17:23], states.info["obstacles"][:, 0, :6],
+                               rtol=1e-6)
+    valid = np.asarray(states.info["target_valid"]) > 0
+    assert valid.mean() >= 0.95
+    assert (np.asarray(states.metrics["clearance"])[valid] >= env.cfg.collision_margin).all()
+    model = _model(scene)
+    model.opt.disableflags &= ~int(mujoco.mjtDisableBit.mjDSBL_CONTACT)
+    data = mujoco.MjData(model)
+    arm_geoms = {_geom(model, n) for n in env.arm_geometry.capsule_names}
+    goal = jax.jit(env.tool_down_goal)
+    for i in np.flatnonzero(valid)[:20]:
+        obstacles.set_boxes_in_mujoco(model, data, env.scene_obstacles,
+                                      np.asarray(states.info["obstacles"][i])[
+                                          len(env.scene_obstacles.static_names):])
+        q, ok = goal(states.pipeline_state.mocap_pos[i, 0])
+        assert bool(ok)
+        low, high = np.asarray(env.cfg.allowable_low), np.asarray(env.cfg.allowable_high)
+        assert ((np.asarray(q[:4]) >= low - 1e-6) & (np.asarray(q[:4]) <= high + 1e-6)).all()
+        data.qpos[:6] = np.asarray(q, np.float64)
+        mujoco.mj_forward(model, data)
+        np.testing.assert_allclose(data.site_xpos[mujoco.mj_name2id(
+            model, mujoco.mjtObj.mjOBJ_SITE, "end_effector")],
+            states.pipeline_state.mocap_pos[i, 0], atol=1e-4)
+        assert not any({c.geom1, c.geom2} & arm_geoms and
+                       {c.geom1, c.geom2} - arm_geoms for c in data.contact[:data.ncon])
+
+
+def test_collision_ends_the_episode_as_a_failure():
+    """Driving the arm into the pillar: the colliding step terminates, is no success, and
+    carries -r_c; clearance is reported on every step."""
+    env = make_env(scene="pillar.xml")
+    state = env.reset(jax.random.PRNGKey(0))
+    pillar = env.scene_obstacles.static[0]
+    # Pan towards the pillar and stretch the arm out low, in the absolute action mode.
+    target = np.array([np.arctan2(pillar[1], pillar[0]), -0.4, 0.6, -1.5])
+    low, high = np.asarray(env.cfg.allowable_low), np.asarray(env.cfg.allowable_high)
+    action = jnp.asarray(2 * (target - low) / (high - low) - 1, jnp.float32)
+    step = jax.jit(env.step)
+    for _ in range(150):
+        state = step(state, action)
+        assert np.isfinite(float(state.metrics["clearance"]))
+        if float(state.done):
+            break
+    assert float(state.metrics["collision"]) == 1.0
+    assert float(state.info["terminated"]) == 1.0 and float(state.metrics["success"]) == 0.0
+    assert float(state.metrics["collision_reward"]) == pytest.approx(-env.cfg.collision_penalty)
+    assert float(state.metrics["clearance"]) < env.cfg.collision_margin
+
+
+def test_free_space_task_is_unchanged():
+    env = make_env()
+    assert not env.has_obstacles and env.observation_size == 17
+    state = env.reset(jax.random.PRNGKey(0))
+    assert "obstacles" not in state.info and "collision" not in state.metrics
+
+
+def test_bad_obstacle_scene_is_refused(tmp_path):
+    scene = tmp_path / "bad.xml"
+    scene.write_text(f"""<mujoco><include file="{scene_path(make_env().cfg)}"/>
+      <worldbody><geom name="obstacle_ball" type="sphere" size="0.1" pos="0.5 0 0.2"/>
+      </worldbody></mujoco>""")
+    with pytest.raises(ValueError, match="must be a box"):
+        make_env(scene=str(scene))
