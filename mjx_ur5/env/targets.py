@@ -62,14 +62,62 @@ def target_set_keys(seed: int, num_targets: int) -> jax.Array:
     return jax.vmap(lambda i: jax.random.fold_in(base, i))(jnp.arange(num_targets))
 
 
+def valid_target_set_keys(env, seed: int, num_targets: int) -> jax.Array:
+    """The reset keys (num_targets, 2) of the held-out set ``(seed, num_targets)`` of
+    ``env``: the first ``num_targets`` keys of ``target_set_keys(seed, .)`` whose reset has
+    ``info['target_valid']`` 1.
+
+    In free space every episode is valid and this is ``target_set_keys(seed, num_targets)``.
+    In an obstacle scene a larger key set is drawn and filtered (doubled until enough keys
+    pass), so the set depends on ``seed`` alone and the first k keys of a larger set are the
+    same as a set of size k, as with ``target_set_keys``. Both the policy's evaluation and the
+    OMPL sweep skip the invalid episodes through this one function.
+    """
+    return _valid_resets(env, seed, num_targets)[0]
+
+
+def _valid_resets(env, seed: int, num_targets: int):
+    """(keys (num_targets, 2), their reset states) of ``valid_target_set_keys``; in free
+    space the states are None (not computed)."""
+    if not getattr(env, "has_obstacles", False):
+        return target_set_keys(seed, num_targets), None
+    if num_targets < 1:
+        raise ValueError(f"num_targets must be >= 1, got {num_targets}")
+    reset = jax.jit(jax.vmap(env.reset))
+    # Resets are valid >= 95% of the time (tests/test_obstacles.py): one draw mostly suffices.
+    drawn = num_targets + num_targets // 8 + 16
+    while True:
+        keys = target_set_keys(seed, drawn)
+        states = reset(keys)
+        valid = np.flatnonzero(np.asarray(states.info["target_valid"]) > 0)
+        if len(valid) >= num_targets:
+            return _take(keys, states, valid[:num_targets])
+        drawn *= 2
+
+
+def _take(keys: jax.Array, states, rows: np.ndarray):
+    """Rows ``rows`` of ``keys`` and of every leaf of ``states``."""
+    return keys[rows], jax.tree_util.tree_map(lambda x: x[rows], states)
+
+
 def held_out_episodes(env, seed: int, num_targets: int) -> dict[str, np.ndarray]:
     """Start joint angles and targets of the held-out set, as numpy arrays.
 
     Returns {'start_q': (num_targets, 6) all arm joints, 'target': (num_targets, 3)}; the
     planning baseline reads these so that it faces exactly the episodes the policy faces.
+    Episode i is ``env.reset(valid_target_set_keys(env, seed, num_targets)[i])``. In an
+    obstacle scene (``env.has_obstacles``) the dict also holds the episodes' boxes
+    'obstacles' (num_targets, K, 7) (``info['obstacles']``: static boxes first, then the
+    randomised ones) and 'target_valid' (num_targets,) (all 1: the invalid ones are skipped).
     """
-    states = jax.jit(jax.vmap(env.reset))(target_set_keys(seed, num_targets))
-    return {
+    keys, states = _valid_resets(env, seed, num_targets)
+    if states is None:
+        states = jax.jit(jax.vmap(env.reset))(keys)
+    episodes = {
         "start_q": np.asarray(states.pipeline_state.qpos[:, env.arm_qpos_index]),
         "target": np.asarray(states.pipeline_state.mocap_pos[:, 0]),
     }
+    if getattr(env, "has_obstacles", False):
+        episodes["obstacles"] = np.asarray(states.info["obstacles"])
+        episodes["target_valid"] = np.asarray(states.info["target_valid"])
+    return episodes
