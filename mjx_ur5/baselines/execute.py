@@ -10,7 +10,13 @@ mostly a single segment.
 Execution mirrors ``UR5Reach.step``: every ``control_dt`` the six position servos get the
 trajectory's position at the end of that control step, then ``physics_substeps`` MuJoCo steps
 of ``load_model(cfg)`` (same actuators, gains and timestep as the RL env), then kinematics,
-then the arrival test ``|ee - target| < arrive_threshold``. Unlike the env, no hard stop
+then the arrival test ``|ee - target| < arrive_threshold``. The arm's state after every
+physics substep (2 ms, at most ~1 cm of tip motion at the servos' top speed) is checked for
+contacts by the executor's ``CollisionChecker``, the dense re-check: the env checks its
+clearance at the same substeps, and the first colliding one ends its episode as a failure.
+The same pass measures the arm's clearance to obstacles, table and floor (up to the
+checker's ``clearance_range``); each control step keeps the least of its substeps.
+Unlike the env, no hard stop
 clamps the joints to the RL method's allowable ranges: the planner's range is the paper's
 [-2 pi, 2 pi], and how far the motion leaves the allowable ranges is what is measured.
 """
@@ -119,11 +125,17 @@ class Rollout:
     orientation_error: np.ndarray  # (k + 1,) |o_e - o_d| of the tool axis
     arrival_step: int | None  # first control step (1-based) with distance < arrive_threshold
     pose_step: int | None     # first control step arrived with the tool within o_th of down
-    collision_step: int | None  # first control step whose state collides in the full scene
+    collision_step: int | None  # first control step with a colliding substep state
+    collision_contact: tuple[str, str] | None = None  # a geom pair touching at that substep
+    collision_kind: str | None = None  # 'obstacle', 'table' or 'self' (``contact_kind``)
+    clearance: np.ndarray | None = None  # (k + 1,) least clearance to obstacles, table, floor
+    obstacle_clearance: np.ndarray | None = None  # (k + 1,) least clearance to obstacles
 
 
 class Executor:
-    """Runs trajectories on ``load_model(cfg)`` with the env's actuators and control rate."""
+    """Runs trajectories on ``load_model(cfg)`` with the env's actuators and control rate;
+    ``checker`` (None: no check) re-checks every physics substep's arm state, with the
+    episode's obstacles placed in it by the caller."""
 
     def __init__(self, env_cfg: EnvConfig, model: mujoco.MjModel,
                  checker: CollisionChecker | None = None):
@@ -153,16 +165,33 @@ class Executor:
         qs, ees = [d.qpos[self.qpos_index].copy()], [d.site_xpos[self.ee_site].copy()]
         tilts = [tool_axis_error(d.site_xmat[self.ee_site])]
         arrival = pose = collision = None
+        contact = kind = None
+        nan = float("nan")
+        clear, obstacle_clear = [nan], [nan]
+        if self.checker is not None:
+            _, clear[0], obstacle_clear[0] = self.checker.inspect(start_q)
         for step in range(1, max_steps + 1):
             d.ctrl[self.ctrl_index] = trajectory.position(step * cfg.control_dt)
-            mujoco.mj_step(m, d, nstep=cfg.physics_substeps)
+            if self.checker is None:
+                mujoco.mj_step(m, d, nstep=cfg.physics_substeps)
+                clear.append(nan)
+                obstacle_clear.append(nan)
+            else:
+                least = least_obstacle = math.inf
+                for _ in range(cfg.physics_substeps):
+                    mujoco.mj_step(m, d)
+                    valid, c, c_obstacle = self.checker.inspect(d.qpos[self.qpos_index])
+                    least, least_obstacle = min(least, c), min(least_obstacle, c_obstacle)
+                    if collision is None and not valid:
+                        collision = step
+                        contact, kind = self._contact(d.qpos[self.qpos_index])
+                clear.append(least)
+                obstacle_clear.append(least_obstacle)
             mujoco.mj_kinematics(m, d)
             q = d.qpos[self.qpos_index].copy()
             qs.append(q)
             ees.append(d.site_xpos[self.ee_site].copy())
             tilts.append(tool_axis_error(d.site_xmat[self.ee_site]))
-            if collision is None and self.checker is not None and not self.checker.is_valid(q):
-                collision = step
             arrived, posed, success = success_flags(
                 cfg, float(np.linalg.norm(ees[-1] - target)), tilts[-1])
             if arrived and arrival is None:
@@ -175,7 +204,20 @@ class Executor:
         return Rollout(q=np.array(qs), end_effector=ee,
                        distance=np.linalg.norm(ee - np.asarray(target), axis=1),
                        orientation_error=np.array(tilts), arrival_step=arrival,
-                       pose_step=pose, collision_step=collision)
+                       pose_step=pose, collision_step=collision, collision_contact=contact,
+                       collision_kind=kind, clearance=np.array(clear),
+                       obstacle_clearance=np.array(obstacle_clear))
+
+    def _contact(self, q: np.ndarray) -> tuple[tuple[str, str] | None, str | None]:
+        """A touching geom pair (names) at ``q`` and what kind of contact it is, a pair of
+        the most telling kind (obstacle before table before self) named."""
+        ids = self.checker.contact_ids(q)
+        kind = self.checker.contact_kind(ids)
+        if kind is None:
+            return None, None
+        pair = next(p for p in ids if self.checker.contact_kind([p]) == kind)
+        name = lambda g: mujoco.mj_id2name(self.checker.model, mujoco.mjtObj.mjOBJ_GEOM, g)
+        return (name(pair[0]), name(pair[1])), kind
 
     def untimed_steps(self, trajectory: Trajectory, settle_time: float) -> int:
         """Control steps covering the trajectory plus ``settle_time``, at least one episode."""

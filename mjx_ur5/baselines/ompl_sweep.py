@@ -2,12 +2,25 @@
 
     python -m mjx_ur5.baselines.ompl_sweep --num-targets 1000 --seed 0 \\
         --json benchmarks/results/ompl_sweep_cpu.json [--planner RRTConnect RRTstar ...] \\
-        [--time-limit 1 5 ...] [--workers 2]
+        [--time-limit 1 5 ...] [--workers 2] [--scene clutter.xml] [--time-sweep]
 
-The targets and start poses are ``held_out_episodes(UR5Reach(EnvConfig()), seed, n)``, the
-same episodes ``eval.py`` judges the learned policy on. OMPL's bindings hold the GIL while
+The targets and start poses are ``held_out_episodes(UR5Reach(EnvConfig(scene=...)), seed,
+n)``, the same episodes ``eval.py`` judges the learned policy on; in an obstacle scene
+(``--scene pillar.xml``, ``clutter.xml``, ...) each episode also brings its boxes, which the
+workers place in their C MuJoCo scenes before planning, and the set holds only episodes whose
+target the env found valid (``valid_target_set_keys``). ``--time-sweep`` runs the planning-time
+sweep of issue #23: RRTConnect and the asymptotically optimal BITstar at 0.1, 1 and 5 s
+(``--planner`` / ``--time-limit`` replace either list). OMPL's bindings hold the GIL while
 planning, so targets are spread over worker processes (spawned: the parent has JAX running).
 Writes one JSON file (``kind: "ompl_sweep"``) and prints a markdown table.
+
+Per run the report gives success_rate, pose_success_rate, collision_rate (episodes whose
+executed motion touches an obstacle, the table or the arm itself in the dense re-check of
+every physics substep, over all episodes), seconds_per_query (mean IK, planning and
+simplification time per query, every query counted; a query that times out counts its time
+limit), joint and tip path lengths, the executed motions' least clearance (to obstacles,
+table and floor, and to obstacles alone, read up to ``pipeline.CLEARANCE_RANGE``), and
+failures by cause (``pipeline.FAILURE_CAUSES``).
 """
 
 from __future__ import annotations
@@ -31,12 +44,20 @@ from mjx_ur5.baselines.pipeline import (
     GOAL_SELECTIONS,
     BaselineConfig,
     OmplBaseline,
+    planning_margin,
 )
 from mjx_ur5.baselines.planner import PLANNER_WARNINGS, PLANNERS, PlannerConfig
+from mjx_ur5.env.config import EnvConfig, scene_path
 from mjx_ur5.evaluation.metrics import orientation_angle, stats, trial_rates, wilson_interval
 from mjx_ur5.jsonutil import check_writable, clean_json, dumps_report
 
 JSON_KIND = "ompl_sweep"
+# Version 2: executed collisions are failures (cause 'collision'); collision_rate,
+# seconds_per_query, query_time, joint_path_length, clearances and the scene are reported.
+JSON_VERSION = 2
+# The planning-time sweep of issue #23: a feasible planner and an asymptotically optimal one.
+TIME_SWEEP_PLANNERS = ("RRTConnect", "BITstar")
+TIME_SWEEP_LIMITS = (0.1, 1.0, 5.0)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -78,7 +99,8 @@ class SweepConfig:
 
 
 def episodes(seed: int, num_targets: int, env_cfg=None) -> dict[str, np.ndarray]:
-    """The held-out episodes {'start_q': (n, 6), 'target': (n, 3)} the policy is judged on."""
+    """The held-out episodes {'start_q': (n, 6), 'target': (n, 3)} the policy is judged on;
+    in an obstacle scene also 'obstacles' (n, K, 7) and 'target_valid' (n,)."""
     from mjx_ur5.env import UR5Reach, held_out_episodes
 
     env = UR5Reach(env_cfg)
@@ -99,9 +121,10 @@ def _init_worker(baseline_cfg: BaselineConfig, seed: int) -> None:
     _WORKER = OmplBaseline(baseline_cfg)
 
 
-def _run_task(task: tuple[int, int, PlannerConfig, np.ndarray, np.ndarray]) -> tuple:
-    run_index, target_index, planner_cfg, start_q, target = task
-    row = _WORKER.run_episode(start_q, target, planner_cfg)
+def _run_task(task: tuple[int, int, PlannerConfig, np.ndarray, np.ndarray, np.ndarray | None]
+              ) -> tuple:
+    run_index, target_index, planner_cfg, start_q, target, boxes = task
+    row = _WORKER.run_episode(start_q, target, planner_cfg, boxes)
     return run_index, target_index, row
 
 
@@ -120,7 +143,9 @@ def run_sweep(cfg: SweepConfig, progress: bool = True) -> dict:
                             initargs=(cfg.baseline, cfg.seed))
     try:
         data = episodes(cfg.seed, cfg.num_targets, cfg.baseline.env)
-        tasks = [(r, i, run, data["start_q"][i], data["target"][i])
+        boxes = data.get("obstacles")
+        tasks = [(r, i, run, data["start_q"][i], data["target"][i],
+                  None if boxes is None else boxes[i])
                  for r, run in enumerate(runs) for i in range(cfg.num_targets)]
         rows: list[list[dict | None]] = [[None] * cfg.num_targets for _ in runs]
         bar = tqdm(total=len(tasks), desc="ompl sweep", unit="episode", disable=not progress,
@@ -161,12 +186,19 @@ def aggregate(run: PlannerConfig, rows: list[dict]) -> dict:
         "pose_trials": trial_rates(poses),
         "arrival_orientation_angle_deg": stats(
             [float(np.degrees(orientation_angle(t))) for t in tilts if t is not None]),
+        "collision_rate": float(np.mean([bool(r["executed_collision"]) for r in rows])),
+        "seconds_per_query": float(np.mean([r["query_time"] for r in rows])),
         "failures": {cause: sum(r["failure"] == cause for r in rows) for cause in FAILURE_CAUSES},
         "failure_details": _counts(f"{r['failure']}:{r['failure_detail']}" for r in rows
                                    if r["failure"]),
         "executed_collisions": sum(bool(r["executed_collision"]) for r in rows),
+        "executed_contacts": _counts("|".join(r["executed_contact"]) for r in rows
+                                     if r["executed_contact"]),
+        "query_time": stats([r["query_time"] for r in rows]),
         "plan_time": stats([r["plan_time"] for r in rows]),
         "simplify_time": stats([r["simplify_time"] for r in rows]),
+        "joint_path_length": stats([r["joint_path_length"] for r in rows
+                                    if r["joint_path_length"] is not None]),
         "time_to_arrival": stats([r["time_to_arrival"] for r in won]),
         "trajectory_duration": stats([r["trajectory_duration"] for r in executed]),
         "jerk_rms": stats([r["jerk_rms"] for r in executed]),
@@ -177,6 +209,9 @@ def aggregate(run: PlannerConfig, rows: list[dict]) -> dict:
         "limit_excess_steps": stats([r["limit_excess_steps"] for r in executed]),
         "episodes_outside_allowable": sum(r["limit_excess_steps"] > 0 for r in executed),
         "ee_path_length": stats([r["ee_path_length"] for r in executed]),
+        "min_clearance": stats([r["min_clearance"] for r in executed]),
+        "min_obstacle_clearance": stats([r["min_obstacle_clearance"] for r in executed
+                                         if r["min_obstacle_clearance"] is not None]),
     }
 
 
@@ -194,16 +229,22 @@ def summarise(cfg: SweepConfig, runs: list[PlannerConfig], data: dict, rows: lis
     flat = []
     for run, run_rows in zip(runs, rows, strict=True):
         for i, row in enumerate(run_rows):
+            episode = {"start_q": data["start_q"][i], "target": data["target"][i]}
+            if "obstacles" in data:
+                episode["obstacles"] = data["obstacles"][i]
             flat.append({"planner": run.planner, "time_limit": run.time_limit, "index": i,
-                         "start_q": data["start_q"][i], "target": data["target"][i], **row})
+                         **episode, **row})
     primary = aggregates[0]
     planner_settings = dataclasses.asdict(cfg.planner)
     for key in ("planner", "time_limit"):
         planner_settings.pop(key)
+    has_obstacles = "obstacles" in data
     report = {
         "kind": JSON_KIND,
-        "version": 1,
+        "version": JSON_VERSION,
         "method": "OMPL joint-space planning + IK goal (the paper's standard method)",
+        "scene": cfg.baseline.env.scene,
+        "obstacles": int(data["obstacles"].shape[1]) if has_obstacles else 0,
         "seed": cfg.seed,
         "num_targets": cfg.num_targets,
         "primary": {"planner": primary["planner"], "time_limit": primary["time_limit"]},
@@ -213,11 +254,14 @@ def summarise(cfg: SweepConfig, runs: list[PlannerConfig], data: dict, rows: lis
         "pose_success_rate": primary["pose_success_rate"],
         "pose_success_ci95": primary["pose_success_ci95"],
         "pose_trials": primary["pose_trials"],
+        "collision_rate": primary["collision_rate"],
+        "seconds_per_query": primary["seconds_per_query"],
         "runs": aggregates,
         "config": {
             "planner": planner_settings,
             "execution": dataclasses.asdict(cfg.baseline.execution),
             "goal_selection": cfg.baseline.goal_selection,
+            "planning_margin": planning_margin(cfg.baseline, has_obstacles),
             "env": dataclasses.asdict(cfg.baseline.env),
         },
         "wall_clock_s": wall,
@@ -232,10 +276,11 @@ def summarise(cfg: SweepConfig, runs: list[PlannerConfig], data: dict, rows: lis
 def markdown_table(report: dict) -> str:
     """The runs of ``report`` as a markdown table."""
     lines = [
-        "| planner | limit (s) | pose success | arrival | untimed | 10 / 20 / 40 trials | no_ik "
-        "| collision | timeout | miss | plan time median (ms) | arrival median (s) "
+        "| planner | limit (s) | pose success | arrival | untimed | 10 / 20 / 40 trials "
+        "| collision rate | no_ik | collision | timeout | miss | s per query (mean) "
+        "| plan time median (ms) | joint path median (rad) | arrival median (s) "
         "| jerk RMS median | episodes outside allowable |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     def median(stat: dict | None, scale: float, spec: str) -> str:
         return format(stat["median"] * scale, spec) if stat else "-"
@@ -246,9 +291,12 @@ def markdown_table(report: dict) -> str:
         lines.append(
             f"| {run['planner']} | {run['time_limit']:g} "
             f"| {100 * run['pose_success_rate']:.1f}% | {100 * run['success_rate']:.1f}% "
-            f"| {100 * run['success_rate_untimed']:.1f}% | {trials} | {f['no_ik']} "
+            f"| {100 * run['success_rate_untimed']:.1f}% | {trials} "
+            f"| {100 * run['collision_rate']:.1f}% | {f['no_ik']} "
             f"| {f['collision']} | {f['planning_timeout']} | {f['execution_miss']} "
+            f"| {run['seconds_per_query']:.3f} "
             f"| {median(run['plan_time'], 1e3, '.1f')} "
+            f"| {median(run['joint_path_length'], 1.0, '.2f')} "
             f"| {median(run['time_to_arrival'], 1.0, '.2f')} "
             f"| {median(run['jerk_rms'], 1.0, '.1f')} | {run['episodes_outside_allowable']} |")
     return "\n".join(lines)
@@ -266,10 +314,20 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=defaults.seed,
                    help="held-out set seed, as eval.py's (default %(default)s)")
     p.add_argument("--json", type=Path, required=True, help="where to write the report")
+    p.add_argument("--scene", default=EnvConfig().scene,
+                   help="MJCF scene under scenes/ or a path, e.g. pillar.xml, shelf.xml, "
+                        "window.xml, clutter.xml (default %(default)s, free space)")
     p.add_argument("--planner", nargs="+", action="extend", default=None,
                    help=f"OMPL planner(s) (default RRTConnect): {', '.join(PLANNERS)}")
     p.add_argument("--time-limit", nargs="+", action="extend", type=float, default=None,
                    help="planning time limit(s) in seconds (default 1)")
+    p.add_argument("--time-sweep", action="store_true",
+                   help=f"planners {' '.join(TIME_SWEEP_PLANNERS)} at "
+                        f"{' '.join(f'{t:g}' for t in TIME_SWEEP_LIMITS)} s, unless --planner "
+                        "or --time-limit name others")
+    p.add_argument("--planning-margin", type=float, default=None,
+                   help="distance (m) plans keep from obstacles, table and floor (default: "
+                        "the env's collision_margin in obstacle scenes, 0 in free space)")
     p.add_argument("--workers", type=int, default=defaults.workers,
                    help="worker processes, 0 = one per core (default)")
     p.add_argument("--joint-bound", type=float, default=planner_defaults.joint_high[0],
@@ -286,9 +344,9 @@ def _parser() -> argparse.ArgumentParser:
     return p
 
 
-def _canonical_planners(names: list[str] | None) -> tuple[str, ...]:
+def _canonical_planners(names: list[str] | None, default=("RRTConnect",)) -> tuple[str, ...]:
     if not names:
-        return ("RRTConnect",)
+        return tuple(default)
     by_lower = {name.lower(): name for name in PLANNERS}
     # Unknown names pass through unchanged so that SweepConfig reports them.
     return tuple(by_lower.get(name.lower(), name) for name in names)
@@ -301,11 +359,16 @@ def config_from_args(args: argparse.Namespace) -> SweepConfig:
     planner = PlannerConfig(joint_low=(-args.joint_bound,) * 6,
                             joint_high=(args.joint_bound,) * 6, resolution=args.resolution,
                             first_solution=args.first_solution)
-    baseline = BaselineConfig(execution=ExecutionConfig(max_acceleration=args.max_acceleration),
-                              goal_selection=args.goals)
+    env = EnvConfig(scene=args.scene)
+    scene_path(env)   # ValueError naming the scenes folder if the file is missing
+    baseline = BaselineConfig(env=env,
+                              execution=ExecutionConfig(max_acceleration=args.max_acceleration),
+                              goal_selection=args.goals, planning_margin=args.planning_margin)
+    planners = TIME_SWEEP_PLANNERS if args.time_sweep else ("RRTConnect",)
+    limits = TIME_SWEEP_LIMITS if args.time_sweep else (1.0,)
     return SweepConfig(num_targets=args.num_targets, seed=args.seed,
-                       planners=_canonical_planners(args.planner),
-                       time_limits=tuple(args.time_limit or (1.0,)), workers=args.workers,
+                       planners=_canonical_planners(args.planner, planners),
+                       time_limits=tuple(args.time_limit or limits), workers=args.workers,
                        planner=planner, baseline=baseline)
 
 
@@ -324,7 +387,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     report = run_sweep(cfg, progress=not args.no_progress)
     args.json.write_text(dumps_report(report))
     print(markdown_table(report))
-    print(f"\n{cfg.num_targets} targets x {len(report['runs'])} run(s) in "
+    print(f"\n{report['scene']}: {cfg.num_targets} targets x {len(report['runs'])} run(s) in "
           f"{report['wall_clock_s']:.1f} s on {report['workers']} worker(s); "
           f"wrote {args.json}")
     return 0

@@ -8,6 +8,8 @@ reachable with the tool pointing straight down (tests check this with the closed
 
 from __future__ import annotations
 
+import weakref
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -16,6 +18,8 @@ from mjx_ur5.env.config import EnvConfig
 
 # Number of candidates drawn per reset; the first one far enough from the start is used.
 _CANDIDATES = 8
+# The batched, compiled reset of each env that built a held-out set (``_batched_reset``).
+_BATCHED_RESETS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
 
 
 def sample_workspace_points(key: jax.Array, cfg: EnvConfig,
@@ -83,7 +87,7 @@ def _valid_resets(env, seed: int, num_targets: int):
         return target_set_keys(seed, num_targets), None
     if num_targets < 1:
         raise ValueError(f"num_targets must be >= 1, got {num_targets}")
-    reset = jax.jit(jax.vmap(env.reset))
+    reset = _batched_reset(env)
     # Resets are valid >= 95% of the time (tests/test_obstacles.py): one draw mostly suffices.
     drawn = num_targets + num_targets // 8 + 16
     while True:
@@ -93,6 +97,21 @@ def _valid_resets(env, seed: int, num_targets: int):
         if len(valid) >= num_targets:
             return _take(keys, states, valid[:num_targets])
         drawn *= 2
+
+
+def _batched_reset(env):
+    """``jax.jit(jax.vmap(env.reset))``, one per env, so that a second held-out set of the
+    same size (``valid_target_set_keys`` then ``held_out_episodes``) reuses the compilation.
+    The cached function holds the env weakly: the cache entry goes with the env."""
+    try:
+        return _BATCHED_RESETS[env]
+    except KeyError:
+        pass
+    except TypeError:   # an env that takes no weak reference: compiled per call
+        return jax.jit(jax.vmap(env.reset))
+    ref = weakref.ref(env)
+    reset = _BATCHED_RESETS[env] = jax.jit(jax.vmap(lambda key: ref().reset(key)))
+    return reset
 
 
 def _take(keys: jax.Array, states, rows: np.ndarray):
@@ -112,7 +131,7 @@ def held_out_episodes(env, seed: int, num_targets: int) -> dict[str, np.ndarray]
     """
     keys, states = _valid_resets(env, seed, num_targets)
     if states is None:
-        states = jax.jit(jax.vmap(env.reset))(keys)
+        states = _batched_reset(env)(keys)
     episodes = {
         "start_q": np.asarray(states.pipeline_state.qpos[:, env.arm_qpos_index]),
         "target": np.asarray(states.pipeline_state.mocap_pos[:, 0]),
