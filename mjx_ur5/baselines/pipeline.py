@@ -216,10 +216,12 @@ class OmplBaseline:
                                     if self.has_obstacles else None),
             executed_collision=bool(collided),
             collision_step=hit if collided else None,
-            executed_contact=list(rollout.collision_contact) if collided else None,
+            executed_contact=(list(rollout.collision_contact)
+                              if collided and rollout.collision_contact else None),
         )
         if collided:
-            return _failed(row, "collision", f"executed_{rollout.collision_kind}")
+            return _failed(row, "collision", "executed_" + rollout.collision_kind
+                           if rollout.collision_kind else "executed")
         if not (pose_success if env.success_rule == "pose" else success):
             if success:
                 detail = "tilted"  # arrived in time, never with the tool down in time
