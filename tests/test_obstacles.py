@@ -90,6 +90,15 @@ def test_clearance_matches_c_mujoco(scene):
                         checked += 1
                 elif ref > 0:
                     assert ours[i, k] <= ref + 1e-4
+        touching = {frozenset((c.geom1, c.geom2)) for c in data.contact[:data.ncon]}
+        for i, cap in enumerate(arm.capsule_names):
+            for k, box in enumerate(names):
+                # A capsule just inside a box is a C MuJoCo contact too (with the episode's
+                # boxes placed, broad phase included). Deep crossings are left out: C
+                # MuJoCo's capsule-box test can miss a segment that passes right through.
+                if -0.02 < ours[i, k] < -0.002 and \
+                        model.geom_type[_geom(model, cap)] == CAPSULE:
+                    assert frozenset((_geom(model, cap), _geom(model, box))) in touching
         hit = any({c.geom1, c.geom2} & arm_geoms and {c.geom1, c.geom2} & obstacle_geoms
                   for c in data.contact[:data.ncon])
         if hit:
@@ -195,3 +204,49 @@ def test_bad_obstacle_scene_is_refused(tmp_path):
       </worldbody></mujoco>""")
     with pytest.raises(ValueError, match="must be a box"):
         make_env(scene=str(scene))
+
+
+def test_rollout_collisions_agree_with_the_dense_recheck():
+    """A policy that swings into the pillar collides in the env and in C MuJoCo's re-check;
+    one that holds the start pose touches nothing in either."""
+    from mjx_ur5.env.targets import valid_target_set_keys
+    from mjx_ur5.evaluation.metrics import episode_metrics
+    from mjx_ur5.evaluation.recheck import recheck_trajectory
+    from mjx_ur5.evaluation.rollout import rollout
+
+    env = make_env(scene="pillar.xml", episode_length=120)
+    keys = valid_target_set_keys(env, 0, 6)
+    pillar = env.scene_obstacles.static[0]
+    low, high = np.asarray(env.cfg.allowable_low), np.asarray(env.cfg.allowable_high)
+    into = np.array([np.arctan2(pillar[1], pillar[0]), -0.4, 0.6, -1.5])
+    swing = jnp.asarray(2 * (into - low) / (high - low) - 1, jnp.float32)
+    home = jnp.asarray(2 * (np.asarray(env.cfg.home) - low) / (high - low) - 1, jnp.float32)
+    for action, collides in ((swing, True), (home, False)):
+        traj = jax.device_get(jax.jit(lambda k, a=action: rollout(
+            env, lambda obs: jnp.broadcast_to(a, (obs.shape[0], 4)), k))(keys))
+        collided = np.asarray(traj.collision) > 0.5
+        recheck = recheck_trajectory(traj, env.cfg)
+        touched = recheck["recheck_obstacle_contacts"] > 0
+        assert collided.all() if collides else not collided.any()
+        # The env is the stricter judge (margin, cylinders as capsules): C MuJoCo finds no
+        # contact on a path the env let through.
+        assert not (touched & ~collided).any()
+        assert (np.asarray(traj.min_clearance) < env.cfg.collision_margin).all() == collides
+        per_episode = episode_metrics(traj, env.cfg)
+        assert (per_episode["collision"] == collided).all()
+        assert not (per_episode["success"] & collided).any()
+
+
+def test_dense_recheck_finds_a_path_through_the_pillar():
+    from mjx_ur5.evaluation.recheck import DenseRecheck
+
+    env = make_env(scene="pillar.xml")
+    pillar = env.scene_obstacles.static[0]
+    pan = np.arctan2(pillar[1], pillar[0])
+    checker = DenseRecheck(env.cfg)
+    through = np.array([[pan - 1.0, -0.4, 0.6, -1.5], [pan + 1.0, -0.4, 0.6, -1.5]])
+    home = np.asarray(env.cfg.home)
+    above = np.array([home + (-1.0, 0, 0, 0), home + (1.0, 0, 0, 0)])
+    hit, clear = checker.check(through), checker.check(above)
+    assert hit["obstacle"] > 0 and clear["obstacle"] == 0
+    assert hit["configurations"] >= 2.0 / 0.01

@@ -118,14 +118,6 @@ class CollisionChecker:
             return
         random = boxes[num_static:]
         scene_obstacles.set_boxes_in_mujoco(self.model, self.data, scene, random)
-        m = self.model
-        for geom, box in zip(scene.random_geoms, random, strict=True):
-            # The box sits at its body's origin, unturned (SceneObstacles checks): its own
-            # bounding box and its body's are the same, centred on the origin.
-            m.geom_aabb[geom] = (0.0, 0.0, 0.0, *box[3:6])
-            body = m.geom_bodyid[geom]
-            for node in range(m.body_bvhadr[body], m.body_bvhadr[body] + m.body_bvhnum[body]):
-                m.bvh_aabb[node] = (0.0, 0.0, 0.0, *box[3:6])
 
     def contact_kind(self, pairs: list[tuple[int, int]]) -> str | None:
         """What geom pairs ``pairs`` (ids) touch, the most telling first: 'obstacle' if any

@@ -17,7 +17,7 @@ import numpy as np
 
 from mjx_ur5.deploy.onnx_graph import build_model
 from mjx_ur5.deploy.policy import JSON_NAME, KIND, NPZ_NAME, ONNX_NAME, VERSION
-from mjx_ur5.env.reach import OBS_SIZE, OBS_SLICES
+from mjx_ur5.env.reach import OBS_SIZE, OBS_SLICES, observation_size
 from mjx_ur5.evaluation.policy import CheckpointPolicy
 
 OBS_CLIP = 10.0  # Normalizer.apply's clip
@@ -95,6 +95,9 @@ def export(policy: CheckpointPolicy, out: str | Path,
     (``export_seconds``, with the time taken here added).
     """
     t0 = time.perf_counter()
+    if observation_size(policy.config.env) != OBS_SIZE:
+        raise ValueError(f"{policy.path} was trained on the obstacle scene "
+                         f"{policy.config.env.scene!r}; export covers the free-space task only")
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     arrays = policy_arrays(policy)

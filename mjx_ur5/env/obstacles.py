@@ -36,6 +36,7 @@ OBS_PER_OBSTACLE = 8      # centre (3), half sizes (3), cos yaw, sin yaw
 _GOLDEN_STEPS = 14
 _ARM_REACH = 1.0          # m: farther than any arm capsule gets from the base axis
 _INV_PHI = (math.sqrt(5.0) - 1.0) / 2.0
+_CAPSULE, _CYLINDER = int(mujoco.mjtGeom.mjGEOM_CAPSULE), int(mujoco.mjtGeom.mjGEOM_CYLINDER)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -69,7 +70,8 @@ class ArmGeometry:
                 joint_qpos.append(-1)
                 continue
             j = model.body_jntadr[b]
-            if model.body_jntnum[b] != 1 or int(model.jnt_type[j]) != int(mujoco.mjtJoint.mjJNT_HINGE) \
+            hinge = int(mujoco.mjtJoint.mjJNT_HINGE)
+            if model.body_jntnum[b] != 1 or int(model.jnt_type[j]) != hinge \
                     or not np.allclose(model.jnt_axis[j], (0, 0, 1)) \
                     or not np.allclose(model.jnt_pos[j], 0):
                 raise ValueError("the arm's bodies must each turn on one hinge about their own "
@@ -88,9 +90,9 @@ class ArmGeometry:
             if model.geom_contype[g] == 0 and model.geom_conaffinity[g] == 0:
                 continue
             kind = int(model.geom_type[g])
-            if kind not in (int(mujoco.mjtGeom.mjGEOM_CAPSULE), int(mujoco.mjtGeom.mjGEOM_CYLINDER)):
-                raise ValueError(f"arm geom {mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_GEOM, g)!r} is neither a "
-                                 "capsule nor a cylinder")
+            if kind not in (_CAPSULE, _CYLINDER):
+                name = mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_GEOM, g)
+                raise ValueError(f"arm geom {name!r} is neither a capsule nor a cylinder")
             mujoco.mju_quat2Mat(rot, model.geom_quat[g])
             caps["body"].append(index[b])
             caps["center"].append(model.geom_pos[g].copy())
@@ -308,10 +310,17 @@ def observe(boxes: jax.Array) -> jax.Array:
 def set_boxes_in_mujoco(model: mujoco.MjModel, data: mujoco.MjData,
                         obstacles: SceneObstacles, boxes: np.ndarray) -> None:
     """Place an episode's random obstacles ``boxes`` (R, 7) into a C MuJoCo model and data
-    (mocap pose and geom size), so that C MuJoCo collides what the env collided."""
+    (mocap pose, geom size and the bounding volumes C MuJoCo's broad phase reads), so that
+    C MuJoCo collides what the env collided."""
     for mocap, geom, box in zip(obstacles.random_mocap, obstacles.random_geoms,
                                 np.asarray(boxes, np.float64), strict=True):
         data.mocap_pos[mocap] = box[:3]
         data.mocap_quat[mocap] = (math.cos(box[6] / 2), 0.0, 0.0, math.sin(box[6] / 2))
         model.geom_size[geom] = box[3:6]
         model.geom_rbound[geom] = float(np.linalg.norm(box[3:6]))
+        # The box sits at its body's origin, unturned (``from_model`` checks): its bounding
+        # box and its body's are the same, centred on the origin.
+        model.geom_aabb[geom] = (0.0, 0.0, 0.0, *box[3:6])
+        body = model.geom_bodyid[geom]
+        first = model.body_bvhadr[body]
+        model.bvh_aabb[first:first + model.body_bvhnum[body]] = (0.0, 0.0, 0.0, *box[3:6])

@@ -142,8 +142,7 @@ class UR5Reach(Env):
     # --- Brax Env interface -------------------------------------------------------------
     @property
     def observation_size(self) -> int:
-        extra = self.scene_obstacles.count if self.has_obstacles else 0
-        return OBS_SIZE + obstacles.OBS_PER_OBSTACLE * extra
+        return _observation_size(self.scene_obstacles)
 
     @property
     def action_size(self) -> int:
@@ -443,6 +442,16 @@ def dh_sites_match(model: mujoco.MjModel, arm_qpos_index: np.ndarray,
         if any(np.abs(w - g).max() > tol for w, g in zip(want, got)):
             return False
     return True
+
+
+def _observation_size(scene_obstacles: obstacles.SceneObstacles) -> int:
+    return OBS_SIZE + obstacles.OBS_PER_OBSTACLE * scene_obstacles.count
+
+
+def observation_size(cfg: EnvConfig) -> int:
+    """Length of the observation of the env ``cfg`` builds: 17, plus 8 per obstacle."""
+    model = mujoco.MjModel.from_xml_path(str(scene_path(cfg)))
+    return _observation_size(obstacles.SceneObstacles.from_model(model))
 
 
 def make_env(cfg: EnvConfig | None = None, **overrides) -> UR5Reach:

@@ -11,10 +11,11 @@ from typing import Any
 import jax
 import numpy as np
 
+from mjx_ur5.env import targets
 from mjx_ur5.env.reach import UR5Reach
-from mjx_ur5.env.targets import target_set_keys
 from mjx_ur5.evaluation.metrics import episode_metrics
 from mjx_ur5.evaluation.policy import CheckpointPolicy
+from mjx_ur5.evaluation.recheck import recheck_trajectory
 from mjx_ur5.evaluation.rollout import Trajectory, rollout
 from mjx_ur5.learner.agent import policy_fn
 
@@ -31,10 +32,20 @@ class Evaluation:
     per_episode: dict[str, np.ndarray]    # ``episode_metrics``, each (num_targets,)
     compile_seconds: float
     rollout_seconds: float
+    recheck_seconds: float = 0.0          # the dense C MuJoCo re-check (obstacle scenes)
 
     @property
     def num_targets(self) -> int:
         return int(self.trajectory.steps.shape[0])
+
+
+def held_out_keys(env: UR5Reach, seed: int, num_targets: int) -> jax.Array:
+    """Reset keys of the held-out set ``(seed, num_targets)`` of ``env``: ``target_set_keys``
+    in free space; in an obstacle scene the first ``num_targets`` of them whose reset found a
+    clear start and a clear, reachable target (``valid_target_set_keys``)."""
+    if env.has_obstacles:
+        return targets.valid_target_set_keys(env, seed, num_targets)
+    return targets.target_set_keys(seed, num_targets)
 
 
 def checkpoint_actor(policy: CheckpointPolicy) -> tuple[Actor, dict]:
@@ -58,11 +69,12 @@ def _rollout(env: UR5Reach, act: Actor, params: Any, keys: jax.Array) -> Traject
 
 def evaluate(env: UR5Reach, act: Actor, params: Any, seed: int, num_targets: int,
              log: Callable[[str], None] | None = None) -> Evaluation:
-    """Run ``act`` on episodes ``env.reset(target_set_keys(seed, num_targets)[i])``, all at once.
+    """Run ``act`` on episodes ``env.reset(held_out_keys(env, seed, num_targets)[i])``, all at
+    once.
 
     Compilation is timed apart from the rollout (``lower(...).compile()``).
     """
-    keys = target_set_keys(seed, num_targets)
+    keys = held_out_keys(env, seed, num_targets)
     if log:
         log(f"compiling the rollout of {num_targets} episodes on {jax.default_backend()}...")
     t0 = time.perf_counter()
@@ -70,5 +82,12 @@ def evaluate(env: UR5Reach, act: Actor, params: Any, seed: int, num_targets: int
     t1 = time.perf_counter()
     traj = jax.device_get(jax.block_until_ready(compiled(params, keys)))
     t2 = time.perf_counter()
-    return Evaluation(seed=seed, trajectory=traj, per_episode=episode_metrics(traj, env.cfg),
-                      compile_seconds=t1 - t0, rollout_seconds=t2 - t1)
+    per_episode = episode_metrics(traj, env.cfg)
+    if env.has_obstacles:
+        if log:
+            log(f"re-checking the {num_targets} executed paths in C MuJoCo...")
+        per_episode.update(recheck_trajectory(traj, env.cfg))
+    t3 = time.perf_counter()
+    return Evaluation(seed=seed, trajectory=traj, per_episode=per_episode,
+                      compile_seconds=t1 - t0, rollout_seconds=t2 - t1,
+                      recheck_seconds=t3 - t2)

@@ -178,6 +178,9 @@ def episode_metrics(traj, env_cfg) -> dict[str, np.ndarray]:
         "limit_excess_steps": excess_steps,
         "limit_stops": np.asarray(traj.limit_stops).astype(np.int64),
         "ee_path_length": path_length(traj.end_effector, steps),
+        **({} if traj.collision is None else {
+            "collision": np.asarray(traj.collision) > 0.5,
+            "min_clearance": np.asarray(traj.min_clearance, np.float64)}),
     }
 
 
@@ -293,4 +296,6 @@ def aggregate(per_episode: dict[str, np.ndarray]) -> dict:
         "limit_stops": int(m["limit_stops"].sum()),
         "episodes_with_limit_stops": int((m["limit_stops"] > 0).sum()),
         "ee_path_length": stats(m["ee_path_length"]),
+        **({} if "collision" not in m else {
+            "min_clearance": stats(m["min_clearance"])}),
     }

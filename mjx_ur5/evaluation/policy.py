@@ -17,7 +17,7 @@ from mjx_ur5.checkpoints import (
     restore_newest,
 )
 from mjx_ur5.config import RunConfig
-from mjx_ur5.env.reach import OBS_SIZE
+from mjx_ur5.env.reach import observation_size
 from mjx_ur5.learner import Normalizer, init_learner
 from mjx_ur5.messages import first_line
 
@@ -48,10 +48,11 @@ def policy_shapes(cfg: RunConfig) -> dict:
     The placement is explicit so that a checkpoint written on one backend restores on another.
     """
     action_size = len(cfg.env.actuated_joints)
+    obs_size = observation_size(cfg.env)
 
     def build(key):
-        return {"actor_params": init_learner(key, cfg.learner, OBS_SIZE, action_size).actor_params,
-                "normalizer": Normalizer.create(OBS_SIZE, cfg.train.normalize_observations)}
+        return {"actor_params": init_learner(key, cfg.learner, obs_size, action_size).actor_params,
+                "normalizer": Normalizer.create(obs_size, cfg.train.normalize_observations)}
 
     device = jax.sharding.SingleDeviceSharding(jax.devices()[0])
     return jax.tree.map(lambda s: jax.ShapeDtypeStruct(s.shape, s.dtype, sharding=device),

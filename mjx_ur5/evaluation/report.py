@@ -30,6 +30,7 @@ from mjx_ur5.evaluation.metrics import (
     trial_summaries,
     wilson_interval,
 )
+from mjx_ur5.evaluation.recheck import DENSE_STEP
 from mjx_ur5.jsonutil import clean_json
 
 KIND = "mjx_ur5_eval"
@@ -102,6 +103,7 @@ def build_report(evaluation: Evaluation, env_cfg: EnvConfig, trials: Sequence[in
         "pose_success_ci95": pose["ci95"],
         "pose_trials": {k: v["rate"] for k, v in pose_trials.items()},
         "pose_trials_ci95": {k: v["ci95"] for k, v in pose_trials.items()},
+        **(collision_summary(m) if "collision" in m else {}),
         "metrics": aggregate(m),
         "failures": failure_breakdown(m, orientation_threshold=env_cfg.orientation_threshold),
         "env": {"control_dt": env_cfg.control_dt, "episode_length": env_cfg.episode_length,
@@ -112,11 +114,27 @@ def build_report(evaluation: Evaluation, env_cfg: EnvConfig, trials: Sequence[in
                 "allowable_low": env_cfg.allowable_low,
                 "allowable_high": env_cfg.allowable_high},
         "timing": {"compile_s": evaluation.compile_seconds,
-                   "rollout_s": evaluation.rollout_seconds, "backend": backend},
+                   "rollout_s": evaluation.rollout_seconds,
+                   "recheck_s": evaluation.recheck_seconds, "backend": backend},
         "config": config,
         "rows": rows,
     }
     return clean_json(report)
+
+
+def collision_summary(m: dict[str, np.ndarray]) -> dict:
+    """The report's obstacle-scene keys: collision rate (episodes the env ended in a
+    collision) with its Wilson interval, and the dense C MuJoCo re-check's episode counts."""
+    collided = success_summary(m["collision"])
+    obstacle = np.asarray(m["recheck_obstacle_contacts"]) > 0
+    own = np.asarray(m["recheck_self_contacts"]) > 0
+    return {"collision_rate": collided["rate"], "collisions": collided["successes"],
+            "collision_ci95": collided["ci95"],
+            "recheck": {"step_rad": DENSE_STEP,
+                        "episodes_with_obstacle_contacts": int(obstacle.sum()),
+                        "episodes_with_self_contacts": int(own.sum()),
+                        "successes_with_contacts": int((obstacle | own)[
+                            np.asarray(m["success"], bool)].sum())}}
 
 
 def check_writable(path: Path, flag: str = "--json") -> None:
@@ -146,6 +164,14 @@ def text_summary(report: dict) -> str:
         f"arrival            {_rate_cell(report['success_rate'], report['success_ci95'])} %  "
         f"({report['successes']}/{report['num_targets']}, Wilson 95%)",
     ]
+    if "collision_rate" in report:
+        r = report["recheck"]
+        lines.append(f"collision          "
+                     f"{_rate_cell(report['collision_rate'], report['collision_ci95'])} %  "
+                     f"({report['collisions']}/{report['num_targets']} ended in a collision)")
+        lines.append(f"dense C MuJoCo re-check ({r['step_rad']} rad): "
+                     f"{r['episodes_with_obstacle_contacts']} episodes touch an obstacle or "
+                     f"the table, {r['episodes_with_self_contacts']} the arm itself")
     for k, rate in report["trials"].items():
         lines.append(f"  first {k:>4} trials  pose "
                      f"{_rate_cell(report['pose_trials'][k], report['pose_trials_ci95'][k])} %"

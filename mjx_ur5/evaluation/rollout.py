@@ -1,6 +1,7 @@
 """Batched deterministic rollouts of a policy on fixed episodes (held-out target sets).
 
-Each episode runs until it terminates (success under the env's ``success_rule``) or truncates
+Each episode runs until it terminates (success under the env's ``success_rule``, or in an
+obstacle scene a collision) or truncates
 (time limit); after that its state is frozen, so per-step records past the end repeat the last
 state and ``alive`` is 0 there. Arrival and pose success are both recorded, whatever the rule.
 """
@@ -33,11 +34,16 @@ class Trajectory:
     steps: jnp.ndarray              # (B,) control steps taken (the success step, or T)
     limit_stops: jnp.ndarray        # (B,) hard-stop activations over the episode
     target: jnp.ndarray             # (B, 3)
+    # Obstacle scenes only (None in free space):
+    collision: jnp.ndarray | None = None      # (B,) 1 if the episode ended in a collision
+    min_clearance: jnp.ndarray | None = None  # (B,) least clearance over the episode, m
+    obstacles: jnp.ndarray | None = None      # (B, K, 7) the episode's boxes
 
 
 def rollout(env: UR5Reach, policy: Callable[[jnp.ndarray], jnp.ndarray],
             keys: jax.Array) -> Trajectory:
-    """Run ``policy`` (obs (B, 17) -> actions (B, n)) from ``env.reset(keys[i])`` for each i."""
+    """Run ``policy`` (obs (B, obs_size) -> actions (B, n)) from ``env.reset(keys[i])`` for
+    each i."""
     state0 = jax.vmap(env.reset)(keys)
     batch = keys.shape[0]
 
@@ -55,14 +61,24 @@ def rollout(env: UR5Reach, policy: Callable[[jnp.ndarray], jnp.ndarray],
             new, state)
         reward = jnp.where(keep, new.reward, 0.0)
         stops = jnp.where(keep, new.metrics["limit_stops"], 0.0)
+        if env.has_obstacles:
+            collided = new.metrics["collision"] * alive
+            clear = jnp.where(keep, new.metrics["clearance"], jnp.inf)
+        else:
+            collided = clear = jnp.zeros(batch)
         out = (*record(state), reward, alive, stops, new.metrics["arrived"] * alive,
-               new.metrics["pose_success"] * alive)
+               new.metrics["pose_success"] * alive, collided, clear)
         alive = alive * (1.0 - new.done)
         return (state, alive), out
 
     length = env.cfg.episode_length
-    (_, _), (q, ee, dist, orient, reward, alive, stops, arrived, pose) = jax.lax.scan(
-        body, (state0, jnp.ones(batch)), None, length=length)
+    (_, _), (q, ee, dist, orient, reward, alive, stops, arrived, pose, collided, clear) = \
+        jax.lax.scan(body, (state0, jnp.ones(batch)), None, length=length)
+    extra = {}
+    if env.has_obstacles:
+        extra = {"collision": collided.max(0),
+                 "min_clearance": jnp.minimum(clear.min(0), state0.metrics["clearance"]),
+                 "obstacles": state0.info["obstacles"]}
     q0, ee0, d0, o0 = record(state0)
     cat = lambda first, rest: jnp.concatenate([first[None], rest], axis=0)  # noqa: E731
     return Trajectory(
@@ -71,7 +87,7 @@ def rollout(env: UR5Reach, policy: Callable[[jnp.ndarray], jnp.ndarray],
         success=arrived.max(0), pose_success=pose.max(0),
         arrival_steps=_first_step(arrived, length), pose_steps=_first_step(pose, length),
         steps=alive.sum(0), limit_stops=stops.sum(0),
-        target=state0.pipeline_state.mocap_pos[:, 0])
+        target=state0.pipeline_state.mocap_pos[:, 0], **extra)
 
 
 def _first_step(flags: jnp.ndarray, length: int) -> jnp.ndarray:
@@ -84,6 +100,9 @@ def summarize(traj: Trajectory) -> dict[str, jnp.ndarray]:
     """Scalar summary used during training: arrival and pose success rates, final distance,
     episode return."""
     final = jnp.take_along_axis(traj.distance, traj.steps[None].astype(jnp.int32), axis=0)[0]
-    return {"success_rate": traj.success.mean(), "pose_success_rate": traj.pose_success.mean(),
-            "final_distance": final.mean(), "return": traj.reward.sum(0).mean(),
-            "steps": traj.steps.mean(), "limit_stops": traj.limit_stops.sum()}
+    out = {"success_rate": traj.success.mean(), "pose_success_rate": traj.pose_success.mean(),
+           "final_distance": final.mean(), "return": traj.reward.sum(0).mean(),
+           "steps": traj.steps.mean(), "limit_stops": traj.limit_stops.sum()}
+    if traj.collision is not None:
+        out["collision_rate"] = traj.collision.mean()
+    return out

@@ -144,7 +144,7 @@ def iteration_fn(env: UR5Reach, cfg: RunConfig,
         stats = {
             "reward": nxt.reward.mean(),
             "episodes": nxt.done.sum(),
-            "successes": nxt.info["terminated"].sum(),
+            "successes": nxt.metrics["success"].sum(),
             "arrivals": (nxt.metrics["arrived"] * nxt.done).sum(),
             "pose_successes": (nxt.metrics["pose_success"] * nxt.done).sum(),
             "return_sum": (ret * nxt.done).sum(),
@@ -152,6 +152,8 @@ def iteration_fn(env: UR5Reach, cfg: RunConfig,
             "limit_stops": nxt.metrics["limit_stops"].sum(),
             "limit_violations": _violations(env, nxt.info["final_obs"]).sum(),
         }
+        if env.has_obstacles:
+            stats["collisions"] = nxt.metrics["collision"].sum()
         ts = ts.replace(env_state=nxt, episode_return=ret * (1.0 - nxt.done),
                         env_steps=ts.env_steps + tc.num_envs)
         return ts, (transition, nxt.done, stats)

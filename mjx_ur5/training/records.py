@@ -15,6 +15,8 @@ COLUMNS = (
     "train_success_rate", "train_arrival_rate", "train_pose_success_rate", "q_mean", "q_std",
     "critic_loss", "actor_loss", "limit_stops", "limit_violations", "eval_success_rate",
     "eval_pose_success_rate", "eval_final_distance",
+    # obstacle scenes only (empty in free space)
+    "train_collision_rate", "eval_collision_rate",
 )
 
 

@@ -34,7 +34,7 @@ from mjx_ur5.checkpoints import (
 )
 from mjx_ur5.config import RunConfig
 from mjx_ur5.env.reach import make_env
-from mjx_ur5.env.targets import target_set_keys
+from mjx_ur5.evaluation.evaluate import held_out_keys
 from mjx_ur5.evaluation.rollout import rollout, summarize
 from mjx_ur5.jsonutil import clean_json
 from mjx_ur5.learner.agent import policy_fn
@@ -106,7 +106,7 @@ def default_run_dir(cfg: RunConfig) -> Path:
 
 def make_evaluator(env, cfg: RunConfig):
     """Jit'd ``(actor_params, normalizer) -> summary`` on the fixed held-out target set."""
-    keys = target_set_keys(cfg.train.eval_seed, cfg.train.num_eval_targets)
+    keys = held_out_keys(env, cfg.train.eval_seed, cfg.train.num_eval_targets)
 
     def evaluate(actor_params, normalizer):
         return summarize(rollout(env, policy_fn(cfg.learner, actor_params, normalizer,
@@ -474,6 +474,10 @@ def _row(window, env_steps, wall, window_seconds, per_iter, prev_updates, last_e
         "eval_success_rate": float(last_eval["success_rate"]) if with_eval else "",
         "eval_pose_success_rate": float(last_eval["pose_success_rate"]) if with_eval else "",
         "eval_final_distance": float(last_eval["final_distance"]) if with_eval else "",
+        "train_collision_rate": stack["collisions"].sum() / max(episodes, 1)
+        if "collisions" in stack else "",
+        "eval_collision_rate": float(last_eval["collision_rate"])
+        if with_eval and "collision_rate" in last_eval else "",
     }
 
 
