@@ -1,0 +1,185 @@
+"""RL and OMPL on the same cluttered scenes: success, collisions and time per query.
+
+    python benchmarks/obstacles.py --json benchmarks/results/obstacles_<date>.json \
+        --scene pillar.xml=runs/pillar_cpu --scene clutter.xml=runs/clutter_cpu \
+        [--num-targets 1000] [--planners RRTConnect] [--time-limits 1] [--workers 2]
+
+For each ``--scene SCENE[=RUN_DIR]`` (RUN_DIR: a run trained on that scene; without it the
+scene gets OMPL rows only) on the held-out set ``valid_target_set_keys(env, --seed,
+--num-targets)``, the same episodes for both methods:
+
+- the policy (``eval.py``'s evaluation): success, pose success, the env's collision rate, the
+  dense C MuJoCo re-check of every executed path, and time per query = the batch-1 latency
+  of one action on this machine's default device times the episode's mean steps (a policy
+  answers a query one action at a time);
+- the OMPL sweep for each planner and time limit: its executed paths re-checked per physics
+  substep in C MuJoCo, and time per query = IK + planning + simplification;
+- env steps/s of the scene against the free-space task, side by side in this process
+  (``--sps-envs`` envs, random actions, compile apart).
+
+Output: {"benchmark": "obstacles", "device", "date", "versions", "seed", "scenes":
+[{"scene", "num_targets", "env_steps_per_s", "free_space_env_steps_per_s", "sps_ratio",
+"rows": [{"method", "success_rate", "pose_success_rate", "collision_rate",
+"recheck_contact_rate", "seconds_per_query", "train_seconds", ...}]}]}.
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime
+import json
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+if __package__ in (None, ""):
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+import jax  # noqa: E402
+import jax.numpy as jnp  # noqa: E402
+import numpy as np  # noqa: E402
+
+import mjx_ur5  # noqa: E402,F401  (sets the XLA flags before JAX starts)
+from benchmarks.provenance import TRAINING_PACKAGES, device_info, versions  # noqa: E402
+from mjx_ur5.env import AutoResetVmap, make_env  # noqa: E402
+from mjx_ur5.evaluation.evaluate import checkpoint_actor, evaluate  # noqa: E402
+from mjx_ur5.evaluation.policy import load_policy  # noqa: E402
+
+
+def env_steps_per_second(scene: str, num_envs: int, chunk: int = 20,
+                         repeats: int = 3) -> float:
+    """Env steps/s of ``scene`` under random actions, compilation excluded."""
+    env = AutoResetVmap(make_env(scene=scene), num_envs)
+    size = env.action_size
+
+    def run(state, key):
+        def body(s, k):
+            return env.step(s, jax.random.uniform(k, (num_envs, size), minval=-1.0,
+                                                  maxval=1.0)), None
+        return jax.lax.scan(body, state, jax.random.split(key, chunk))[0]
+
+    state = jax.jit(env.reset)(jax.random.PRNGKey(0))
+    step = jax.jit(run).lower(state, jax.random.PRNGKey(1)).compile()
+    state = jax.block_until_ready(step(state, jax.random.PRNGKey(1)))
+    t0 = time.perf_counter()
+    for i in range(repeats):
+        state = step(state, jax.random.PRNGKey(2 + i))
+    jax.block_until_ready(state.obs)
+    return num_envs * chunk * repeats / (time.perf_counter() - t0)
+
+
+def action_latency(act, params, obs_size: int, calls: int = 200) -> float:
+    """Seconds per action of ``act`` on one observation (jit'd, after a warm-up call)."""
+    fn = jax.jit(act)
+    obs = jnp.zeros((1, obs_size), jnp.float32)
+    jax.block_until_ready(fn(params, obs))
+    t0 = time.perf_counter()
+    for _ in range(calls):
+        out = fn(params, obs)
+    jax.block_until_ready(out)
+    return (time.perf_counter() - t0) / calls
+
+
+def policy_row(run_dir: Path, scene: str, seed: int, num_targets: int) -> dict[str, Any]:
+    policy = load_policy(run_dir)
+    if Path(policy.config.env.scene).name != Path(scene).name:
+        raise SystemExit(f"error: {run_dir} was trained on {policy.config.env.scene!r}, "
+                         f"not {scene!r}")
+    env = make_env(policy.config.env)
+    act, params = checkpoint_actor(policy)
+    result = evaluate(env, act, params, seed, num_targets)
+    m = result.per_episode
+    touched = (m["recheck_obstacle_contacts"] > 0) | (m["recheck_self_contacts"] > 0)
+    per_action = action_latency(act, params, env.observation_size)
+    summary_path = run_dir / "summary.json"
+    summary = json.loads(summary_path.read_text()) if summary_path.is_file() else {}
+    return {
+        "method": policy.algo, "checkpoint": str(policy.path), "env_steps": policy.step,
+        "success_rate": float(m["success"].mean()),
+        "pose_success_rate": float(m["pose_success"].mean()),
+        "collision_rate": float(m["collision"].mean()),
+        "recheck_contact_rate": float(touched.mean()),
+        "recheck_obstacle_contact_episodes": int((m["recheck_obstacle_contacts"] > 0).sum()),
+        "recheck_self_contact_episodes": int((m["recheck_self_contacts"] > 0).sum()),
+        "min_clearance_median": float(np.median(m["min_clearance"])),
+        "seconds_per_action": per_action,
+        "seconds_per_query": per_action * float(m["steps"].mean()),
+        "ee_path_length_median": float(np.median(m["ee_path_length"])),
+        "jerk_rms_median": float(np.nanmedian(m["jerk_rms"])),
+        "train_seconds": summary.get("wall_seconds"),
+        "eval_rollout_seconds": result.rollout_seconds,
+    }
+
+
+def ompl_rows(scene: str, seed: int, num_targets: int, planners: list[str],
+              limits: list[float], workers: int) -> list[dict[str, Any]]:
+    from mjx_ur5.baselines.ompl_sweep import SweepConfig, run_sweep
+    from mjx_ur5.baselines.pipeline import BaselineConfig
+
+    env_cfg = make_env(scene=scene).cfg
+    cfg = SweepConfig(num_targets=num_targets, seed=seed, planners=tuple(planners),
+                      time_limits=tuple(limits), workers=workers,
+                      baseline=BaselineConfig(env=env_cfg))
+    report = run_sweep(cfg, progress=False)
+    rows = []
+    for run in report["runs"]:
+        rows.append({
+            "method": f"OMPL {run['planner']} {run['time_limit']:g} s",
+            "success_rate": run["success_rate"], "pose_success_rate": run["pose_success_rate"],
+            "collision_rate": run["collision_rate"],
+            "recheck_contact_rate": run["collision_rate"],
+            "seconds_per_query": run["seconds_per_query"],
+            "failures": run.get("failures"), "train_seconds": None,
+        })
+    return rows
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--json", type=Path, required=True, help="where to write the report")
+    p.add_argument("--scene", action="append", required=True, metavar="SCENE[=RUN_DIR]",
+                   help="an obstacle scene and, optionally, a run trained on it (repeat)")
+    p.add_argument("--seed", type=int, default=0, help="held-out set seed")
+    p.add_argument("--num-targets", type=int, default=1000)
+    p.add_argument("--planners", nargs="+", default=["RRTConnect"])
+    p.add_argument("--time-limits", type=float, nargs="+", default=[1.0])
+    p.add_argument("--workers", type=int, default=0, help="OMPL processes (0: one per core)")
+    p.add_argument("--sps-envs", type=int, default=256,
+                   help="envs of the env steps/s comparison (0 skips it)")
+    args = p.parse_args(argv)
+    pairs = []
+    for item in args.scene:
+        scene, _, run_dir = item.partition("=")
+        if run_dir and not Path(run_dir).is_dir():
+            p.error(f"--scene {item}: run directory {run_dir} not found")
+        if not make_env(scene=scene).has_obstacles:
+            p.error(f"--scene {item}: {scene} has no obstacles (geoms named obstacle*)")
+        pairs.append((scene, Path(run_dir) if run_dir else None))
+    args.json.parent.mkdir(parents=True, exist_ok=True)
+    free = env_steps_per_second("reach.xml", args.sps_envs) if args.sps_envs else None
+    document = {"benchmark": "obstacles", "device": device_info(),
+                "date": datetime.date.today().isoformat(),
+                "versions": versions(TRAINING_PACKAGES), "seed": args.seed, "scenes": []}
+    for scene, run_dir in pairs:
+        sps = env_steps_per_second(scene, args.sps_envs) if args.sps_envs else None
+        rows = [] if run_dir is None else [policy_row(run_dir, scene, args.seed,
+                                                      args.num_targets)]
+        rows += ompl_rows(scene, args.seed, args.num_targets, args.planners, args.time_limits,
+                          args.workers)
+        document["scenes"].append({
+            "scene": scene, "num_targets": args.num_targets, "env_steps_per_s": sps,
+            "free_space_env_steps_per_s": free,
+            "sps_ratio": sps / free if sps and free else None, "rows": rows})
+        args.json.write_text(json.dumps(document, indent=1))   # after each scene
+        for row in rows:
+            print(f"[obstacles] {scene:12} {row['method']:24} success "
+                  f"{100 * row['success_rate']:5.1f}% pose {100 * row['pose_success_rate']:5.1f}%"
+                  f" collisions {100 * row['collision_rate']:4.1f}% | "
+                  f"{1e3 * row['seconds_per_query']:.2f} ms/query", flush=True)
+    print(f"[obstacles] wrote {args.json}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
