@@ -188,20 +188,20 @@ def clearance(arm: ArmGeometry, qpos: jax.Array, boxes: jax.Array,
     """Least distance between the arm's capsules at ``qpos`` and ``boxes`` (K, 7) and, unless
     None, the table's top plane at height ``table_top``; < 0 is penetration."""
     a, b, radius = arm.capsules(qpos)
-    least = _least(_pairs(a, b, radius, boxes)) if boxes.shape[0] else jnp.inf
+    out = least(_pairs(a, b, radius, boxes)) if boxes.shape[0] else jnp.inf
     if table_top is not None:
-        least = jnp.minimum(least, _least(jnp.minimum(a[:, 2], b[:, 2]) - radius - table_top))
-    return least
+        out = jnp.minimum(out, least(jnp.minimum(a[:, 2], b[:, 2]) - radius - table_top))
+    return out
 
 
-def _least(x: jax.Array) -> jax.Array:
+def least(x: jax.Array) -> jax.Array:
     """The minimum of a small 1-D or 2-D array ``x`` as a chain of elementwise minima (rows
     first): XLA's CPU backend fuses the search into a reduction (``x.min()``) as scalar
     code, several times slower."""
-    least = x[0]
+    out = x[0]
     for i in range(1, x.shape[0]):
-        least = jnp.minimum(least, x[i])
-    return _least(least) if least.ndim else least
+        out = jnp.minimum(out, x[i])
+    return least(out) if out.ndim else out
 
 
 def pair_clearance(arm: ArmGeometry, qpos: jax.Array, boxes: jax.Array) -> jax.Array:
@@ -287,17 +287,18 @@ def sample_boxes(key: jax.Array, cfg: EnvConfig, count: int) -> jax.Array:
     """``count`` random obstacles (count, 7) standing on the table (EnvConfig ``obstacle_*``):
     centre at a horizontal distance in ``obstacle_radius`` from the base axis, any azimuth
     and yaw, half widths in ``obstacle_half_width``, height in ``obstacle_height``."""
-    k_r, k_az, k_w, k_h, k_yaw = jax.random.split(key, 5)
+    # One draw of six uniforms per box (a single random-bits call is far cheaper on the CPU
+    # than one call per quantity).
+    u = jax.random.uniform(key, (count, 6))
+    span = lambda lo_hi, x: lo_hi[0] + x * (lo_hi[1] - lo_hi[0])  # noqa: E731
     lo, hi = cfg.obstacle_radius
-    radius = jnp.sqrt(jax.random.uniform(k_r, (count,), minval=lo**2, maxval=hi**2))
-    azimuth = jax.random.uniform(k_az, (count,), minval=-jnp.pi, maxval=jnp.pi)
-    half = jax.random.uniform(k_w, (count, 2), minval=cfg.obstacle_half_width[0],
-                              maxval=cfg.obstacle_half_width[1])
-    height = jax.random.uniform(k_h, (count,), minval=cfg.obstacle_height[0],
-                                maxval=cfg.obstacle_height[1])
-    yaw = jax.random.uniform(k_yaw, (count,), minval=-jnp.pi / 2, maxval=jnp.pi / 2)
+    radius = jnp.sqrt(lo**2 + u[:, 0] * (hi**2 - lo**2))
+    azimuth = jnp.pi * (2.0 * u[:, 1] - 1.0)
+    half_x, half_y = span(cfg.obstacle_half_width, u[:, 2]), span(cfg.obstacle_half_width, u[:, 3])
+    height = span(cfg.obstacle_height, u[:, 4])
+    yaw = jnp.pi * (u[:, 5] - 0.5)
     return jnp.stack([radius * jnp.cos(azimuth), radius * jnp.sin(azimuth), height / 2,
-                      half[:, 0], half[:, 1], height / 2, yaw], axis=-1)
+                      half_x, half_y, height / 2, yaw], axis=-1)
 
 
 def observe(boxes: jax.Array) -> jax.Array:

@@ -207,17 +207,17 @@ class UR5Reach(Env):
         data = state.pipeline_state.replace(ctrl=self._ctrl(state.pipeline_state.ctrl,
                                                             joint_target))
         if self.has_obstacles:
-            boxes = state.info["obstacles"]
-
-            def substep(_, carry):
-                d, c = carry
+            # The pose after every substep (the last one after the hard stop), checked in one
+            # batched call: one set of kernels instead of one per substep.
+            def substep(d, _):
                 d = mjx.step(self.mjx_model, d)
-                return d, jnp.minimum(c, self._clearance(d.qpos, boxes))
+                return d, d.qpos
 
-            data, clear = jax.lax.fori_loop(0, cfg.physics_substeps, substep,
-                                            (data, jnp.asarray(jnp.inf, jnp.float32)))
+            data, poses = jax.lax.scan(substep, data, None, length=cfg.physics_substeps)
             data, stops = self._hard_stop(data)
-            clear = jnp.minimum(clear, self._clearance(data.qpos, boxes))
+            poses = poses.at[-1].set(data.qpos)
+            clear = obstacles.least(jax.vmap(self._clearance, in_axes=(0, None))(
+                poses, state.info["obstacles"]))
         else:
             data = jax.lax.fori_loop(0, cfg.physics_substeps,
                                      lambda _, d: mjx.step(self.mjx_model, d), data)
@@ -320,18 +320,19 @@ class UR5Reach(Env):
         else:
             layouts, per_layout = 1, _TARGET_DRAWS
             boxes = self._static_boxes[None]
-        start_clear = jax.vmap(lambda b: self._clearance(data.qpos, b))(boxes)
         points = targets.sample_workspace_points(k_points, cfg, (layouts, per_layout))
         far = jnp.linalg.norm(points - data.site_xpos[self._ee], axis=-1) >= \
             cfg.min_start_distance
-
-        def goal_clear(point, b):
-            q, ok = self.tool_down_goal(point)
-            qpos = self._data0.qpos.at[self.arm_qpos_index].set(q)
-            return ok & (self._clearance(qpos, b) >= cfg.collision_margin)
-
-        reach = jax.vmap(lambda p, b: jax.vmap(goal_clear, in_axes=(0, None))(p, b))(points,
-                                                                                   boxes)
+        goals, in_range = jax.vmap(self.tool_down_goal)(points.reshape(-1, 3))
+        # Start poses (one per layout) and goal poses, checked in one batched call.
+        poses = jnp.concatenate([
+            jnp.broadcast_to(data.qpos, (layouts, data.qpos.shape[0])),
+            jax.vmap(lambda q: self._data0.qpos.at[self.arm_qpos_index].set(q))(goals)])
+        layout_of = jnp.concatenate([jnp.arange(layouts),
+                                     jnp.repeat(jnp.arange(layouts), per_layout)])
+        clear = jax.vmap(self._clearance)(poses, boxes[layout_of])
+        start_clear, goal_clear = clear[:layouts], clear[layouts:].reshape(layouts, per_layout)
+        reach = in_range.reshape(layouts, per_layout) & (goal_clear >= cfg.collision_margin)
         passed = (reach & far & (start_clear >= cfg.collision_margin)[:, None]).reshape(-1)
         pick = jnp.argmax(passed)
         layout = pick // per_layout
