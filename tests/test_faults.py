@@ -482,3 +482,19 @@ def test_resume_after_sigkill_during_a_save_redoes_the_lost_step_and_finishes(
                              str(KILLED_AT))
     _tree_equal(_final_state(redone.parents[1], template, KILLED_AT),
                 _final_state(run_dir, template, KILLED_AT))
+
+
+def test_resume_drops_a_metrics_row_cut_short(tmp_path):
+    """A row a kill cut off mid-line (here inside its step count) is dropped on resume, whole
+    rows up to the restored step are kept, and the rewrite leaves no temporary file."""
+    from mjx_ur5.training.records import COLUMNS, METRICS_CSV, MetricsLog, read_metrics
+
+    path = tmp_path / METRICS_CSV
+    whole = [",".join(["1024"] + ["0.5"] * (len(COLUMNS) - 1)),
+             ",".join(["2048"] + ["0.25"] * (len(COLUMNS) - 1))]
+    path.write_text(",".join(COLUMNS) + "\n" + "\n".join(whole) + "\n30")
+    log = MetricsLog(tmp_path, resume_step=4096)
+    log.close()
+    m = read_metrics(tmp_path)
+    assert list(m["env_steps"]) == [1024.0, 2048.0]
+    assert [p.name for p in tmp_path.iterdir() if p.suffix == ".tmp"] == []

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import csv
 import math
+import os
 from pathlib import Path
 
 import numpy as np
@@ -33,11 +34,18 @@ class MetricsLog:
         rows = []
         if resume_step is not None and self.path.is_file():
             with self.path.open() as f:
-                rows = [r for r in csv.DictReader(f) if int(r["env_steps"]) <= resume_step]
-        with self.path.open("w", newline="") as f:
-            writer = csv.DictWriter(f, fieldnames=COLUMNS)
+                # A row a kill cut short has missing cells (None): it is dropped, not kept
+                # with a truncated step count.
+                rows = [r for r in csv.DictReader(f)
+                        if None not in r and None not in r.values()
+                        and int(r["env_steps"]) <= resume_step]
+        # Written beside and renamed over, so a kill here leaves the old file whole.
+        tmp = self.path.with_name(self.path.name + ".tmp")
+        with tmp.open("w", newline="") as f:
+            writer = csv.DictWriter(f, fieldnames=COLUMNS, restval="")
             writer.writeheader()
             writer.writerows(rows)
+        os.replace(tmp, self.path)
         try:
             from tensorboardX import SummaryWriter
             purge = None if resume_step is None else resume_step + 1
