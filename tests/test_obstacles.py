@@ -39,7 +39,14 @@ def test_capsules_follow_c_mujoco_geoms(scene):
     data = mujoco.MjData(model)
     arm = obstacles.ArmGeometry.from_model(model)
     assert len(arm.capsule_names) == 8 and "base_geom" not in arm.capsule_names
+    # The shoulder spins in place: its height above the table never changes, so the table
+    # check leaves it out.
+    assert [arm.capsule_names[i] for i in arm.table_capsules] == list(arm.capsule_names[1:])
     capsules = jax.jit(arm.capsules)
+    ends = [np.asarray(capsules(jnp.asarray(q, jnp.float32))[:2])[:, 0, 2]
+            for q in np.random.default_rng(0).uniform(-np.pi, np.pi, (10, 6))]
+    shoulder_low = [e.min() for e in ends]
+    assert np.ptp(shoulder_low) < 1e-6
     for q in np.random.default_rng(1).uniform(-np.pi, np.pi, (20, 6)):
         data.qpos[:6] = q
         mujoco.mj_kinematics(model, data)

@@ -54,6 +54,20 @@ class ArmGeometry:
     capsule_radius: np.ndarray     # (c,)
     capsule_names: tuple[str, ...]
 
+    @property
+    def table_capsules(self) -> np.ndarray:
+        """Indices of the capsules whose height above the table can change: not those on the
+        first jointed body when its joint turns about the vertical (the shoulder spins in
+        place, at a fixed height)."""
+        first = next(i for i, q in enumerate(self.joint_qpos) if q >= 0)
+        turn, body = np.eye(3), first
+        while body >= 0:             # the body's rotation in the world, parents first
+            turn = self.body_rot[body] @ turn
+            body = self.parent[body]
+        fixed_height = np.allclose(turn[:, 2], (0, 0, 1))
+        keep = [i for i, b in enumerate(self.capsule_body) if not (fixed_height and b == first)]
+        return np.array(keep, dtype=int)
+
     @classmethod
     def from_model(cls, model: mujoco.MjModel, root: str = "base") -> ArmGeometry:
         root_id = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, root)
@@ -190,7 +204,9 @@ def clearance(arm: ArmGeometry, qpos: jax.Array, boxes: jax.Array,
     a, b, radius = arm.capsules(qpos)
     out = least(_pairs(a, b, radius, boxes)) if boxes.shape[0] else jnp.inf
     if table_top is not None:
-        out = jnp.minimum(out, least(jnp.minimum(a[:, 2], b[:, 2]) - radius - table_top))
+        low = arm.table_capsules
+        out = jnp.minimum(out, least(jnp.minimum(a[low, 2], b[low, 2]) - radius[low]
+                                     - table_top))
     return out
 
 
