@@ -9,9 +9,9 @@ scene gets OMPL rows only) on the held-out set ``valid_target_set_keys(env, --se
 --num-targets)``, the same episodes for both methods:
 
 - the policy (``eval.py``'s evaluation): success, pose success, the env's collision rate, the
-  dense C MuJoCo re-check of every executed path, and time per query = the batch-1 latency
-  of one action on JAX's default device times the episode's mean steps (a policy
-  answers a query one action at a time);
+  dense C MuJoCo re-check of every executed path, and time per query = the jit'd batch-1
+  latency of one action times the episode's mean steps (a policy answers a query one
+  action at a time);
 - the OMPL sweep for each planner and time limit: its executed paths re-checked per physics
   substep in C MuJoCo, and time per query = IK + planning + simplification;
 - env steps/s of the scene against the free-space task, side by side in this process
