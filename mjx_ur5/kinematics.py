@@ -81,46 +81,27 @@ def reach_down_ik(
     """
     if wrist_2 != -np.pi / 2:
         raise ValueError("reach_down_ik assumes wrist_2 = -pi/2")
-    px, py, pz = np.asarray(position, dtype=np.float64)
-    rho2 = px * px + py * py
-    d4 = DH_D[3]
-    if rho2 < d4 * d4:
-        return np.zeros((0, 6))
-    solutions = []
-    base_angle = np.arctan2(py, px)
-    l2, l3 = -DH_A[1], -DH_A[2]
-    for sign in (1.0, -1.0):
-        forward = sign * np.sqrt(rho2 - d4 * d4)
-        # In the pan frame the end effector is at (x, -d4); pick q1 to rotate it onto p.
-        q1 = base_angle - np.arctan2(-d4, forward)
-        # Wrist-1 joint (DH frame 3 origin) in the arm plane, relative to the shoulder.
-        x3 = forward + DH_D[4]
-        z3 = pz + DH_D[5] + tool_length - DH_D[0]
-        # DH a2, a3 are negative: the arm points along -x of the pan frame at q2 = q3 = 0.
-        u, v = -x3, z3
-        c3 = (u * u + v * v - l2 * l2 - l3 * l3) / (2 * l2 * l3)
-        if abs(c3) > 1.0:
-            continue
-        for s3 in (np.sqrt(1 - c3 * c3), -np.sqrt(1 - c3 * c3)):
-            phi3 = np.arctan2(s3, c3)
-            phi2 = np.arctan2(v, u) - np.arctan2(l3 * s3, l2 + l3 * c3)
-            # Map from the positive-length planar angles back to UR's DH angles.
-            q2, q3 = -phi2, -phi3
-            q4 = -np.pi / 2 - q2 - q3
-            q = np.array([q1, q2, q3, q4, wrist_2, 0.0])
-            q[:3] = (q[:3] + np.pi) % (2 * np.pi) - np.pi
-            q[3] = -np.pi / 2 - q[1] - q[2]
-            solutions.append(q)
-    return np.array(solutions).reshape(-1, 6)
+    q, ok = reach_down_branches(np.asarray(position, dtype=np.float64), np, tool_length)
+    q = q[ok]
+    q[:, :3] = (q[:, :3] + np.pi) % (2 * np.pi) - np.pi
+    q[:, 3] = -np.pi / 2 - q[:, 1] - q[:, 2]
+    return q.reshape(-1, 6)
 
 
 def reach_down_branches(position, xp=np, tool_length: float = GRIPPER_LENGTH):
-    """``reach_down_ik`` as fixed-size arrays, for numpy or ``jax.numpy`` (jit and vmap).
+    """The four tool-down IK branches of ``reach_down_ik`` as fixed-size arrays, for numpy or
+    ``jax.numpy`` (jit and vmap): wrist 2 at -pi/2 and wrist 3 at 0 point the tool down when
+    wrist_1 = -pi/2 - shoulder_lift - elbow, and the end effector then sits d4 off the arm's
+    vertical plane, which leaves a planar two-link problem per pan branch.
 
-    Returns (q (4, 6), reachable (4,)): the four branches (pan forward/backward x elbow
-    up/down) in ``reach_down_ik``'s order, each row meaningful only where ``reachable``; the
-    angles are not wrapped (each joint's 2 pi equivalents are the caller's choice).
+    Returns (q (4, 6), reachable (4,)): pan forward/backward x elbow up/down, each row
+    meaningful only where ``reachable``; the angles are not wrapped (each joint's 2 pi
+    equivalents are the caller's choice).
     """
+    # In the pan frame the end effector is at (x, -d4); q1 rotates it onto the target. The
+    # wrist-1 joint (DH frame 3 origin) lies at (x + d5, z + d6 + tool - d1) in the arm plane;
+    # DH a2 and a3 are negative, so the arm points along -x of the pan frame at q2 = q3 = 0,
+    # and the positive-length planar angles map back to UR's as q2 = -phi2, q3 = -phi3.
     px, py, pz = position[0], position[1], position[2]
     d4 = DH_D[3]
     l2, l3 = -DH_A[1], -DH_A[2]
@@ -130,7 +111,7 @@ def reach_down_branches(position, xp=np, tool_length: float = GRIPPER_LENGTH):
     rows, ok = [], []
     for sign in (1.0, -1.0):
         forward = sign * lateral
-        q1 = base_angle - xp.arctan2(-d4 + 0.0 * forward, forward)
+        q1 = base_angle - xp.arctan2(xp.full_like(forward, -d4), forward)
         u = -(forward + DH_D[4])
         v = pz + DH_D[5] + tool_length - DH_D[0]
         c3 = (u * u + v * v - l2 * l2 - l3 * l3) / (2 * l2 * l3)
@@ -139,8 +120,8 @@ def reach_down_branches(position, xp=np, tool_length: float = GRIPPER_LENGTH):
             phi3 = xp.arctan2(s3, c3)
             phi2 = xp.arctan2(v, u) - xp.arctan2(l3 * s3, l2 + l3 * c3)
             q2, q3 = -phi2, -phi3
-            rows.append(xp.stack([q1, q2, q3, -xp.pi / 2 - q2 - q3, -xp.pi / 2 + 0.0 * q1,
-                                  0.0 * q1]))
+            rows.append(xp.stack([q1, q2, q3, -xp.pi / 2 - q2 - q3,
+                                  xp.full_like(q1, -xp.pi / 2), xp.zeros_like(q1)]))
             ok.append((rho2 >= d4 * d4) & (xp.abs(c3) <= 1.0))
     return xp.stack(rows), xp.stack(ok)
 
