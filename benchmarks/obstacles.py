@@ -41,6 +41,7 @@ import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
 import mjx_ur5  # noqa: E402,F401  (sets the XLA flags before JAX starts)
+from benchmarks.env_sps import make_env_rollout  # noqa: E402
 from benchmarks.provenance import TRAINING_PACKAGES, device_info, versions  # noqa: E402
 from mjx_ur5.env import AutoResetVmap, make_env  # noqa: E402
 from mjx_ur5.evaluation.evaluate import checkpoint_actor, evaluate  # noqa: E402
@@ -49,23 +50,16 @@ from mjx_ur5.evaluation.policy import load_policy  # noqa: E402
 
 def env_steps_per_second(scene: str, num_envs: int, chunk: int = 20,
                          repeats: int = 3) -> float:
-    """Env steps/s of ``scene`` under random actions, compilation excluded."""
+    """Env steps/s of ``scene`` under random actions (``env_sps``'s rollout), compilation
+    excluded."""
     env = AutoResetVmap(make_env(scene=scene), num_envs)
-    size = env.action_size
-
-    def run(state, key):
-        def body(s, k):
-            return env.step(s, jax.random.uniform(k, (num_envs, size), minval=-1.0,
-                                                  maxval=1.0)), None
-        return jax.lax.scan(body, state, jax.random.split(key, chunk))[0]
-
-    state = jax.jit(env.reset)(jax.random.PRNGKey(0))
-    step = jax.jit(run).lower(state, jax.random.PRNGKey(1)).compile()
-    state = jax.block_until_ready(step(state, jax.random.PRNGKey(1)))
+    carry = (jax.jit(env.reset)(jax.random.PRNGKey(0)), jax.random.PRNGKey(1))
+    step = jax.jit(make_env_rollout(env, chunk)).lower(carry).compile()
+    carry = jax.block_until_ready(step(carry))
     t0 = time.perf_counter()
-    for i in range(repeats):
-        state = step(state, jax.random.PRNGKey(2 + i))
-    jax.block_until_ready(state.obs)
+    for _ in range(repeats):
+        carry = step(carry)
+    jax.block_until_ready(carry)
     return num_envs * chunk * repeats / (time.perf_counter() - t0)
 
 
