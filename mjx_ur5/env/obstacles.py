@@ -20,6 +20,7 @@ Negative clearance is penetration depth.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 
 import jax
@@ -54,7 +55,7 @@ class ArmGeometry:
     capsule_radius: np.ndarray     # (c,)
     capsule_names: tuple[str, ...]
 
-    @property
+    @functools.cached_property
     def table_capsules(self) -> np.ndarray:
         """Indices of the capsules whose height above the table can change: not those on the
         first jointed body when its joint turns about the vertical (the shoulder spins in
