@@ -39,15 +39,6 @@ class Evaluation:
         return int(self.trajectory.steps.shape[0])
 
 
-def held_out_keys(env: UR5Reach, seed: int, num_targets: int) -> jax.Array:
-    """Reset keys of the held-out set ``(seed, num_targets)`` of ``env``: ``target_set_keys``
-    in free space; in an obstacle scene the first ``num_targets`` of them whose reset found a
-    clear start and a clear, reachable target (``valid_target_set_keys``)."""
-    if env.has_obstacles:
-        return targets.valid_target_set_keys(env, seed, num_targets)
-    return targets.target_set_keys(seed, num_targets)
-
-
 def checkpoint_actor(policy: CheckpointPolicy) -> tuple[Actor, dict]:
     """The deterministic actor of a restored checkpoint and its parameters."""
     cfg = policy.config
@@ -69,12 +60,12 @@ def _rollout(env: UR5Reach, act: Actor, params: Any, keys: jax.Array) -> Traject
 
 def evaluate(env: UR5Reach, act: Actor, params: Any, seed: int, num_targets: int,
              log: Callable[[str], None] | None = None) -> Evaluation:
-    """Run ``act`` on episodes ``env.reset(held_out_keys(env, seed, num_targets)[i])``, all at
-    once.
+    """Run ``act`` on episodes ``env.reset(valid_target_set_keys(env, seed, num_targets)[i])``
+    (``target_set_keys`` in free space), all at once.
 
     Compilation is timed apart from the rollout (``lower(...).compile()``).
     """
-    keys = held_out_keys(env, seed, num_targets)
+    keys = targets.valid_target_set_keys(env, seed, num_targets)
     if log:
         log(f"compiling the rollout of {num_targets} episodes on {jax.default_backend()}...")
     t0 = time.perf_counter()

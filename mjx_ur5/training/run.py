@@ -34,7 +34,7 @@ from mjx_ur5.checkpoints import (
 )
 from mjx_ur5.config import RunConfig
 from mjx_ur5.env.reach import make_env
-from mjx_ur5.evaluation.evaluate import held_out_keys
+from mjx_ur5.env.targets import valid_target_set_keys
 from mjx_ur5.evaluation.rollout import rollout, summarize
 from mjx_ur5.jsonutil import clean_json
 from mjx_ur5.learner.agent import policy_fn
@@ -106,7 +106,7 @@ def default_run_dir(cfg: RunConfig) -> Path:
 
 def make_evaluator(env, cfg: RunConfig):
     """Jit'd ``(actor_params, normalizer) -> summary`` on the fixed held-out target set."""
-    keys = held_out_keys(env, cfg.train.eval_seed, cfg.train.num_eval_targets)
+    keys = valid_target_set_keys(env, cfg.train.eval_seed, cfg.train.num_eval_targets)
 
     def evaluate(actor_params, normalizer):
         return summarize(rollout(env, policy_fn(cfg.learner, actor_params, normalizer,
