@@ -14,11 +14,13 @@ scene gets OMPL rows only) on the held-out set ``valid_target_set_keys(env, --se
   action at a time);
 - the OMPL sweep for each planner and time limit: its executed paths re-checked per physics
   substep in C MuJoCo, and time per query = IK + planning + simplification;
-- env steps/s of the scene against the free-space task, side by side in this process
-  (``--sps-envs`` envs, random actions, compile apart).
+- env steps/s of the scene against the free-space task, timed in turn in this process
+  (``--sps-envs`` envs, random actions, compile apart), with training's batch
+  (``default_reset_slots``) and, for the record, one that resets every env on every step.
 
 Output: {"benchmark": "obstacles", "device", "date", "versions", "seed", "scenes":
 [{"scene", "num_targets", "env_steps_per_s", "free_space_env_steps_per_s", "sps_ratio",
+"env_steps_per_s_reset_all", "sps_envs",
 "rows": [{"method", "success_rate", "pose_success_rate", "collision_rate",
 "recheck_contact_rate", "seconds_per_query", "train_seconds", ...}]}]}.
 """
@@ -43,24 +45,39 @@ import numpy as np  # noqa: E402
 import mjx_ur5  # noqa: E402,F401  (sets the XLA flags before JAX starts)
 from benchmarks.env_sps import make_env_rollout  # noqa: E402
 from benchmarks.provenance import TRAINING_PACKAGES, device_info, versions  # noqa: E402
-from mjx_ur5.env import AutoResetVmap, make_env  # noqa: E402
+from mjx_ur5.env import AutoResetVmap, default_reset_slots, make_env  # noqa: E402
 from mjx_ur5.evaluation.evaluate import checkpoint_actor, evaluate  # noqa: E402
 from mjx_ur5.evaluation.policy import load_policy  # noqa: E402
 
 
-def env_steps_per_second(scene: str, num_envs: int, chunk: int = 20,
-                         repeats: int = 3) -> float:
-    """Env steps/s of ``scene`` under random actions (``env_sps``'s rollout), compilation
-    excluded."""
-    env = AutoResetVmap(make_env(scene=scene), num_envs)
-    carry = (jax.jit(env.reset)(jax.random.PRNGKey(0)), jax.random.PRNGKey(1))
-    step = jax.jit(make_env_rollout(env, chunk)).lower(carry).compile()
-    carry = jax.block_until_ready(step(carry))
-    t0 = time.perf_counter()
+def env_rates(scenes: list[str], num_envs: int, chunk: int = 20,
+              repeats: int = 5) -> dict[str, dict[str, float]]:
+    """Env steps/s of each scene under random actions (``env_sps``'s rollout), compilation
+    excluded: ``{scene: {"default": ..., "reset_all": ...}}``, the batch as training builds it
+    (``default_reset_slots``) and one that resets every env on every step. All rollouts are
+    compiled first and then timed in turn, ``repeats`` rounds, best round kept, so that every
+    rate sees the same machine load."""
+    rollouts = {}
+    for scene in scenes:
+        env = make_env(scene=scene)
+        default = default_reset_slots(env, num_envs)
+        for mode, slots in (("default", default), ("reset_all", None)):
+            if mode == "reset_all" and default is None:    # the same batch as the default
+                rollouts[scene, mode] = rollouts[scene, "default"]
+                continue
+            batch = AutoResetVmap(env, num_envs, reset_slots=slots)
+            carry = (jax.jit(batch.reset)(jax.random.PRNGKey(0)), jax.random.PRNGKey(1))
+            step = jax.jit(make_env_rollout(batch, chunk)).lower(carry).compile()
+            rollouts[scene, mode] = [step, jax.block_until_ready(step(carry)), float("inf")]
     for _ in range(repeats):
-        carry = step(carry)
-    jax.block_until_ready(carry)
-    return num_envs * chunk * repeats / (time.perf_counter() - t0)
+        for entry in {id(v): v for v in rollouts.values()}.values():
+            t0 = time.perf_counter()
+            entry[1] = jax.block_until_ready(entry[0](entry[1]))
+            entry[2] = min(entry[2], time.perf_counter() - t0)
+    rates: dict[str, dict[str, float]] = {}
+    for (scene, mode), entry in rollouts.items():
+        rates.setdefault(scene, {})[mode] = num_envs * chunk / entry[2]
+    return rates
 
 
 def action_latency(act, params, obs_size: int, calls: int = 200) -> float:
@@ -151,12 +168,15 @@ def main(argv: list[str] | None = None) -> int:
             p.error(f"--scene {item}: {scene} has no obstacles (geoms named obstacle*)")
         pairs.append((scene, Path(run_dir) if run_dir else None))
     args.json.parent.mkdir(parents=True, exist_ok=True)
-    free = env_steps_per_second("reach.xml", args.sps_envs) if args.sps_envs else None
+    rates = env_rates(["reach.xml"] + [scene for scene, _ in pairs],
+                      args.sps_envs) if args.sps_envs else {}
+    free = rates.get("reach.xml", {}).get("default")
+    print(f"[obstacles] env steps/s at {args.sps_envs} envs: {rates}", flush=True)
     document = {"benchmark": "obstacles", "device": device_info(),
                 "date": datetime.date.today().isoformat(),
                 "versions": versions(TRAINING_PACKAGES), "seed": args.seed, "scenes": []}
     for scene, run_dir in pairs:
-        sps = env_steps_per_second(scene, args.sps_envs) if args.sps_envs else None
+        sps = rates.get(scene, {}).get("default")
         rows = [] if run_dir is None else [policy_row(run_dir, scene, args.seed,
                                                       args.num_targets)]
         rows += ompl_rows(scene, args.seed, args.num_targets, args.planners, args.time_limits,
@@ -164,6 +184,8 @@ def main(argv: list[str] | None = None) -> int:
         document["scenes"].append({
             "scene": scene, "num_targets": args.num_targets, "env_steps_per_s": sps,
             "free_space_env_steps_per_s": free,
+            "env_steps_per_s_reset_all": rates.get(scene, {}).get("reset_all"),
+            "sps_envs": args.sps_envs,
             "sps_ratio": sps / free if sps and free else None, "rows": rows})
         args.json.write_text(json.dumps(document, indent=1))   # after each scene
         for row in rows:

@@ -74,6 +74,11 @@ class TrainConfig:
     """Continue the run in ``run_dir`` from its latest checkpoint."""
     progress: bool = True
     """Show a progress bar."""
+    reset_slots: int = 0
+    """Envs a step resets without resetting them all (``AutoResetVmap``); a step where more
+    episodes end resets every env. Same states either way, only the cost differs. 0: one in
+    eight of each device's envs in obstacle scenes, whose resets check candidate poses for
+    collisions, and every env in free space, whose resets are cheap."""
     devices: int = 1
     """Devices to train on, data-parallel: the envs, their observations and the replay buffer
     are split evenly over them, the networks and optimisers replicated, each update samples
@@ -105,6 +110,9 @@ class TrainConfig:
             raise ValueError(f"buffer_size {self.buffer_size} is smaller than one iteration's "
                              f"transitions ({self.num_envs} envs x {self.steps_per_iteration} "
                              f"steps); raise --buffer-size")
+        if not isinstance(self.reset_slots, int) or not 0 <= self.reset_slots <= self.num_envs:
+            raise ValueError(f"reset_slots must be an integer in [0, num_envs={self.num_envs}], "
+                             f"got {self.reset_slots!r}")
         if not isinstance(self.devices, int) or self.devices < 0:
             raise ValueError(f"devices must be a non-negative integer, got {self.devices!r}")
         if self.devices > 1:

@@ -12,9 +12,11 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from brax.envs.base import Env, State
 from support import NUM_ENVS, dh_reference, rollout
 
-from mjx_ur5.env import OBS_SIZE, OBS_SLICES, REWARD_TERMS, AutoResetVmap
+from mjx_ur5.env import (OBS_SIZE, OBS_SLICES, REWARD_TERMS, AutoResetVmap, default_reset_slots,
+                         make_env)
 
 GOAL_DISTANCE = OBS_SLICES["goal_distance"].start  # d_c in the observation
 
@@ -199,3 +201,56 @@ def test_wrapper_rejects_a_wrong_action_shape(batch, shape):
 def test_wrapper_needs_an_env(env):
     with pytest.raises(ValueError, match="num_envs"):
         AutoResetVmap(env, 0)
+
+
+class _CountdownEnv(Env):
+    """Episodes of 1-6 steps drawn from each reset's key; the observation is (steps left,
+    a number drawn from the key), so every reset shows in it."""
+
+    def reset(self, rng):
+        k_len, k_obs, k_next = jax.random.split(rng, 3)
+        left = jax.random.randint(k_len, (), 1, 7).astype(jnp.float32)
+        obs = jnp.stack([left, jax.random.uniform(k_obs)])
+        zero = jnp.zeros(())
+        return State(pipeline_state={"left": left, "drawn": obs[1:]}, obs=obs, reward=zero,
+                     done=zero, metrics={}, info={"rng": k_next, "truncation": zero,
+                                                  "terminated": zero})
+
+    def step(self, state, action):
+        left = state.pipeline_state["left"] - 1.0
+        done = (left <= 0).astype(jnp.float32)
+        obs = state.obs.at[0].set(left)
+        return state.replace(pipeline_state=dict(state.pipeline_state, left=left), obs=obs,
+                             reward=action.sum(), done=done,
+                             info=dict(state.info, terminated=done))
+
+    observation_size = 2
+    action_size = 1
+    backend = "none"
+
+
+def test_reset_slots_give_the_states_of_resetting_every_env():
+    """With 2 reset slots for 16 envs, steps where 1-2 episodes end (the gathered branch) and
+    steps where more end (every env reset) both leave exactly the states of the plain batch."""
+    n, steps = 16, 30
+    plain, slotted = (jax.jit(AutoResetVmap(_CountdownEnv(), n, reset_slots=s).step)
+                      for s in (None, 2))
+    a = b = AutoResetVmap(_CountdownEnv(), n).reset(jax.random.PRNGKey(3))
+    ended = []
+    for _ in range(steps):
+        a, b = plain(a, jnp.ones((n, 1))), slotted(b, jnp.ones((n, 1)))
+        for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b), strict=True):
+            np.testing.assert_array_equal(x, y)
+        ended.append(int(a.done.sum()))
+    ended = np.array(ended)
+    assert ((ended >= 1) & (ended <= 2)).any() and (ended > 2).any(), ended
+    # Every episode restarts with its fresh draw: ended envs show a new length.
+    assert (np.asarray(a.obs[:, 0]) >= 1).all()
+
+
+def test_reset_slots_are_checked_and_default_by_scene(env):
+    with pytest.raises(ValueError, match="reset_slots must be in"):
+        AutoResetVmap(env, 8, reset_slots=9)
+    assert default_reset_slots(env, 64) is None
+    assert default_reset_slots(make_env(scene="pillar.xml"), 64) == 8
+    assert default_reset_slots(make_env(scene="pillar.xml"), 4) == 1

@@ -13,6 +13,14 @@ import jax.numpy as jnp
 from brax.envs.base import Env, State, Wrapper
 
 
+def default_reset_slots(env: Env, num_envs: int) -> int | None:
+    """``AutoResetVmap``'s ``reset_slots`` by default: one in eight envs (at least one) where
+    resets are costly (obstacle scenes check candidate poses for collisions), else None."""
+    if getattr(env, "has_obstacles", False):
+        return max(1, num_envs // 8)
+    return None
+
+
 class AutoResetVmap(Wrapper):
     """A batch of ``num_envs`` environments; each one that ends starts a fresh episode.
 
@@ -24,11 +32,15 @@ class AutoResetVmap(Wrapper):
     reached by the step, which is what a learner must bootstrap from.
     """
 
-    def __init__(self, env: Env, num_envs: int):
+    def __init__(self, env: Env, num_envs: int, reset_slots: int | None = None):
         super().__init__(env)
         if num_envs < 1:
             raise ValueError(f"num_envs must be >= 1, got {num_envs}")
+        if reset_slots is not None and not 1 <= reset_slots <= num_envs:
+            raise ValueError(f"reset_slots must be in [1, num_envs={num_envs}], "
+                             f"got {reset_slots}")
         self.num_envs = num_envs
+        self.reset_slots = reset_slots
 
     def reset(self, rng: jax.Array) -> State:
         state = jax.vmap(self.env.reset)(jax.random.split(rng, self.num_envs))
@@ -40,19 +52,43 @@ class AutoResetVmap(Wrapper):
             raise ValueError(f"actions must have shape ({self.num_envs}, "
                              f"{self.env.action_size}), got {action.shape}")
         stepped = jax.vmap(self.env.step)(state, action)
-        fresh = jax.vmap(self.env.reset)(stepped.info["rng"])
+        # What a reset replaces: the physics, the observation and the per-episode bookkeeping
+        # (key, step count, servo targets, d_p); the flags saying how the step ended are kept.
+        kept = ("truncation", "terminated", "final_obs")
+        part = (stepped.pipeline_state, stepped.obs,
+                {k: v for k, v in stepped.info.items() if k not in kept})
         done = stepped.done.astype(bool)
-
-        def where_done(new, old):
-            mask = done.reshape(done.shape + (1,) * (old.ndim - 1))
-            return jnp.where(mask, new, old)
-
-        pipeline_state = jax.tree.map(where_done, fresh.pipeline_state, stepped.pipeline_state)
-        obs = where_done(fresh.obs, stepped.obs)
-        # Per-episode bookkeeping (key, step count, servo targets, d_p) restarts; the flags
-        # saying how the step ended are kept.
-        info = {key: where_done(fresh.info[key], value) for key, value in stepped.info.items()
-                if key not in ("truncation", "terminated", "final_obs")}
+        if self.reset_slots is None or self.reset_slots == self.num_envs:
+            pipeline_state, obs, info = _reset_where(self.env, part, done)
+        else:
+            pipeline_state, obs, info = jax.lax.cond(
+                done.sum() <= self.reset_slots,
+                lambda p: self._reset_few(p, done),
+                lambda p: _reset_where(self.env, p, done), part)
         info.update(truncation=stepped.info["truncation"], terminated=stepped.info["terminated"],
                     final_obs=stepped.obs)
         return stepped.replace(pipeline_state=pipeline_state, obs=obs, info=info)
+
+    def _reset_few(self, part, done):
+        """``_reset_where`` for at most ``reset_slots`` ended envs: they are gathered into
+        that many slots, reset there, and scattered back (unused slots are dropped)."""
+        slot_env = jnp.nonzero(done, size=self.reset_slots, fill_value=self.num_envs)[0]
+        used = slot_env < self.num_envs
+        gathered = jax.tree.map(lambda x: x[jnp.minimum(slot_env, self.num_envs - 1)], part)
+        fresh = _reset_where(self.env, gathered, used)
+        return jax.tree.map(lambda x, f: x.at[slot_env].set(f, mode="drop"), part, fresh)
+
+
+def _reset_where(env: Env, part, done: jax.Array):
+    """``part`` (pipeline_state, obs, info), each with a leading env axis, where the envs
+    with ``done`` start a fresh episode from their own ``info['rng']``."""
+    pipeline_state, obs, info = part
+    fresh = jax.vmap(env.reset)(info["rng"])
+
+    def where_done(new, old):
+        mask = done.reshape(done.shape + (1,) * (old.ndim - 1))
+        return jnp.where(mask, new, old)
+
+    return (jax.tree.map(where_done, fresh.pipeline_state, pipeline_state),
+            where_done(fresh.obs, obs),
+            {k: where_done(fresh.info[k], v) for k, v in info.items()})

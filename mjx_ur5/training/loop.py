@@ -17,7 +17,7 @@ from brax.envs.base import State
 
 from mjx_ur5.config import RunConfig
 from mjx_ur5.env.reach import UR5Reach
-from mjx_ur5.env.wrappers import AutoResetVmap
+from mjx_ur5.env.wrappers import AutoResetVmap, default_reset_slots
 from mjx_ur5.learner.agent import LearnerState, finite, init_learner, update
 from mjx_ur5.learner.agent import policy_action as _policy_action
 from mjx_ur5.learner.normalizer import Normalizer
@@ -45,8 +45,12 @@ class TrainState:
         return self.learner.actor_params if self.policy_params is None else self.policy_params
 
 
-def batched_env(env: UR5Reach, cfg: RunConfig) -> AutoResetVmap:
-    return AutoResetVmap(env, cfg.train.num_envs)
+def batched_env(env: UR5Reach, cfg: RunConfig, shards: int = 1) -> AutoResetVmap:
+    """The auto-resetting batch of one device's num_envs / ``shards`` envs."""
+    n = cfg.train.num_envs // shards
+    slots = cfg.train.reset_slots
+    slots = max(1, slots // shards) if slots else default_reset_slots(env, n)
+    return AutoResetVmap(env, n, reset_slots=slots)
 
 
 def init_train_state(env: UR5Reach, cfg: RunConfig) -> TrainState:
@@ -112,7 +116,7 @@ def iteration_fn(env: UR5Reach, cfg: RunConfig,
     devices transitions per update, gradients and statistics combined over the axis."""
     tc, lc = cfg.train, cfg.learner
     shards = 1 if axis_name is None else tc.devices
-    venv = AutoResetVmap(env, tc.num_envs // shards)
+    venv = batched_env(env, cfg, shards)
     action_size = env.action_size
     n_updates = tc.updates_per_iteration
     batch_size = tc.batch_size // shards
