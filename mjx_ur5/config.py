@@ -75,10 +75,11 @@ class TrainConfig:
     progress: bool = True
     """Show a progress bar."""
     reset_slots: int = 0
-    """Envs a step resets without resetting them all (``AutoResetVmap``); a step where more
-    episodes end resets every env. Same states either way, only the cost differs. 0: one in
-    eight of each device's envs in obstacle scenes, whose resets check candidate poses for
-    collisions, and every env in free space, whose resets are cheap."""
+    """Envs reset at a time (``AutoResetVmap``): a step resets only the envs whose episodes
+    ended, this many per round, instead of computing a reset for every env and selecting.
+    Same states either way, only the cost differs. 0: one in eight of each device's envs in
+    obstacle scenes, whose resets check candidate poses for collisions, and every env at once
+    in free space, whose resets are cheap."""
     devices: int = 1
     """Devices to train on, data-parallel: the envs, their observations and the replay buffer
     are split evenly over them, the networks and optimisers replicated, each update samples

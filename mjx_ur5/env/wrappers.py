@@ -61,22 +61,26 @@ class AutoResetVmap(Wrapper):
         if self.reset_slots is None or self.reset_slots == self.num_envs:
             pipeline_state, obs, info = _reset_where(self.env, part, done)
         else:
-            pipeline_state, obs, info = jax.lax.cond(
-                done.sum() <= self.reset_slots,
-                lambda p: self._reset_few(p, done),
-                lambda p: _reset_where(self.env, p, done), part)
+            pipeline_state, obs, info = self._reset_in_slots(part, done)
         info.update(truncation=stepped.info["truncation"], terminated=stepped.info["terminated"],
                     final_obs=stepped.obs)
         return stepped.replace(pipeline_state=pipeline_state, obs=obs, info=info)
 
-    def _reset_few(self, part, done):
-        """``_reset_where`` for at most ``reset_slots`` ended envs: they are gathered into
-        that many slots, reset there, and scattered back (unused slots are dropped)."""
-        slot_env = jnp.nonzero(done, size=self.reset_slots, fill_value=self.num_envs)[0]
-        used = slot_env < self.num_envs
-        gathered = jax.tree.map(lambda x: x[jnp.minimum(slot_env, self.num_envs - 1)], part)
-        fresh = _reset_where(self.env, gathered, used)
-        return jax.tree.map(lambda x, f: x.at[slot_env].set(f, mode="drop"), part, fresh)
+    def _reset_in_slots(self, part, done):
+        """``_reset_where`` done ``reset_slots`` envs at a time: the next ended envs are
+        gathered into that many slots, reset there and scattered back (unused slots are
+        dropped), until none is left; a step where none ended resets nothing."""
+        n, slots = self.num_envs, self.reset_slots
+
+        def reset_next(carry):
+            part, pending = carry
+            slot_env = jnp.nonzero(pending, size=slots, fill_value=n)[0]
+            gathered = jax.tree.map(lambda x: x[jnp.minimum(slot_env, n - 1)], part)
+            fresh = _reset_where(self.env, gathered, slot_env < n)
+            part = jax.tree.map(lambda x, f: x.at[slot_env].set(f, mode="drop"), part, fresh)
+            return part, pending.at[slot_env].set(False, mode="drop")
+
+        return jax.lax.while_loop(lambda carry: carry[1].any(), reset_next, (part, done))[0]
 
 
 def _reset_where(env: Env, part, done: jax.Array):
