@@ -5,5 +5,6 @@ from mjx_ur5.env.reach import OBS_SIZE, OBS_SLICES, REWARD_TERMS, UR5Reach, load
 from mjx_ur5.env.targets import held_out_episodes, target_set_keys
 from mjx_ur5.env.wrappers import AutoResetVmap, default_reset_slots
 
-__all__ = ["AutoResetVmap", "default_reset_slots", "EnvConfig", "OBS_SIZE", "OBS_SLICES", "REWARD_TERMS", "UR5Reach",
-           "held_out_episodes", "load_model", "make_env", "target_set_keys"]
+__all__ = ["AutoResetVmap", "EnvConfig", "OBS_SIZE", "OBS_SLICES", "REWARD_TERMS", "UR5Reach",
+           "default_reset_slots", "held_out_episodes", "load_model", "make_env",
+           "target_set_keys"]
