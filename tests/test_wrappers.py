@@ -15,8 +15,14 @@ import pytest
 from brax.envs.base import Env, State
 from support import NUM_ENVS, dh_reference, rollout
 
-from mjx_ur5.env import (OBS_SIZE, OBS_SLICES, REWARD_TERMS, AutoResetVmap, default_reset_slots,
-                         make_env)
+from mjx_ur5.env import (
+    OBS_SIZE,
+    OBS_SLICES,
+    REWARD_TERMS,
+    AutoResetVmap,
+    default_reset_slots,
+    make_env,
+)
 
 GOAL_DISTANCE = OBS_SLICES["goal_distance"].start  # d_c in the observation
 
