@@ -61,22 +61,24 @@ def env_rates(scenes: list[str], num_envs: int, chunk: int = 20,
     for scene in scenes:
         env = make_env(scene=scene)
         default = default_reset_slots(env, num_envs)
-        for mode, slots in (("default", default), ("reset_all", None)):
-            if mode == "reset_all" and default is None:    # the same batch as the default
-                rollouts[scene, mode] = rollouts[scene, "default"]
-                continue
+        # Free space's default batch is the one that resets every env: timed once.
+        modes = {"default": default} if default is None else {"default": default,
+                                                              "reset_all": None}
+        for mode, slots in modes.items():
             batch = AutoResetVmap(env, num_envs, reset_slots=slots)
             carry = (jax.jit(batch.reset)(jax.random.PRNGKey(0)), jax.random.PRNGKey(1))
             step = jax.jit(make_env_rollout(batch, chunk)).lower(carry).compile()
             rollouts[scene, mode] = [step, jax.block_until_ready(step(carry)), float("inf")]
     for _ in range(repeats):
-        for entry in {id(v): v for v in rollouts.values()}.values():
+        for entry in rollouts.values():
             t0 = time.perf_counter()
             entry[1] = jax.block_until_ready(entry[0](entry[1]))
             entry[2] = min(entry[2], time.perf_counter() - t0)
     rates: dict[str, dict[str, float]] = {}
     for (scene, mode), entry in rollouts.items():
         rates.setdefault(scene, {})[mode] = num_envs * chunk / entry[2]
+    for scene_rates in rates.values():
+        scene_rates.setdefault("reset_all", scene_rates["default"])
     return rates
 
 
