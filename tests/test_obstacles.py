@@ -11,6 +11,7 @@ import pytest
 from mjx_ur5 import kinematics
 from mjx_ur5.env import make_env, obstacles
 from mjx_ur5.env.config import scene_path
+from mjx_ur5.env.reach import observation_size
 
 SCENES = ("pillar.xml", "shelf.xml", "window.xml", "clutter.xml")
 CAPSULE = int(mujoco.mjtGeom.mjGEOM_CAPSULE)
@@ -173,6 +174,49 @@ def test_resets_are_clear_and_reachable(scene):
             states.pipeline_state.mocap_pos[i, 0], atol=1e-4)
         assert not any({c.geom1, c.geom2} & arm_geoms and
                        {c.geom1, c.geom2} - arm_geoms for c in data.contact[:data.ncon])
+
+
+def test_observed_clearance_matches_c_mujoco():
+    """With ``observe_clearance`` the observation ends with each capsule's distance to each
+    box, capped: equal to mj_geomDistance for true capsules, never above it for cylinders,
+    after a reset and after steps; the values before it are those of the plain env."""
+    cap = 0.2
+    env = make_env(scene="clutter.xml", observe_clearance=True, clearance_cap=cap)
+    plain = make_env(scene="clutter.xml")
+    k, c = env.scene_obstacles.count, len(env.arm_geometry.capsule_names)
+    head = 17 + 8 * k
+    assert env.observation_size == head + c * k == observation_size(env.cfg)
+    keys = jax.random.split(jax.random.PRNGKey(11), 6)
+    states = jax.jit(jax.vmap(env.reset))(keys)
+    np.testing.assert_array_equal(states.obs[:, :head], jax.jit(jax.vmap(plain.reset))(keys).obs)
+    step = jax.jit(jax.vmap(env.step))
+    actions = jax.random.uniform(jax.random.PRNGKey(12), (5, 6, env.action_size), minval=-1.0,
+                                 maxval=1.0)
+    model = _model("clutter.xml")
+    data = mujoco.MjData(model)
+    names = [mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_GEOM, g)
+             for g in env.scene_obstacles.random_geoms]
+    checked = capped = 0
+    for t in range(6):
+        if t:
+            states = step(states, actions[t - 1])
+        for i in range(len(keys)):
+            obstacles.set_boxes_in_mujoco(model, data, env.scene_obstacles,
+                                          np.asarray(states.info["obstacles"][i]))
+            data.qpos[:] = np.asarray(states.pipeline_state.qpos[i], np.float64)
+            mujoco.mj_forward(model, data)
+            ours = np.asarray(states.obs[i, head:]).reshape(c, k)
+            for a, geom in enumerate(env.arm_geometry.capsule_names):
+                for b, box in enumerate(names):
+                    ref = min(mujoco.mj_geomDistance(model, data, _geom(model, geom),
+                                                     _geom(model, box), 10.0, None), cap)
+                    if model.geom_type[_geom(model, geom)] == CAPSULE:
+                        assert ours[a, b] == pytest.approx(ref, abs=1e-4)
+                        checked += 1
+                        capped += ref == cap
+                    else:
+                        assert ours[a, b] <= ref + 1e-4
+    assert checked > 100 and 0 < capped < checked
 
 
 def test_collision_ends_the_episode_as_a_failure():

@@ -100,6 +100,13 @@ class EnvConfig:
     ``clearance_distance`` c_d (0 switches it off)."""
     clearance_distance: float = 0.05
     """c_d: clearance below which ``clearance_penalty`` applies, m."""
+    observe_clearance: bool = False
+    """Append to the observation the clearance of each arm capsule to each obstacle, capped
+    at ``clearance_cap``: a direct measure of how near each link is to each box, which the
+    box descriptions give only through the arm's kinematics."""
+    clearance_cap: float = 0.3
+    """Upper cap of the observed clearances, m: farther than this, a box is out of reach
+    within a few control steps and its exact distance does not matter."""
     obstacle_radius: tuple[float, float] = (0.3, 0.65)
     """Randomised scenes: range of a box's horizontal distance from the base axis."""
     obstacle_half_width: tuple[float, float] = (0.03, 0.08)
@@ -158,6 +165,8 @@ def validate(cfg: EnvConfig) -> None:
         value = getattr(cfg, field)
         if not isinstance(value, int) or value < 1:
             raise ValueError(f"{field} must be a positive integer, got {value!r}")
+    if not cfg.clearance_cap > 0:
+        raise ValueError(f"clearance_cap must be > 0, got {cfg.clearance_cap}")
     if not cfg.clearance_distance > 0:
         raise ValueError(f"clearance_distance must be > 0, got {cfg.clearance_distance}")
     for field in ("target_radius", "target_height", "target_azimuth", "obstacle_radius",

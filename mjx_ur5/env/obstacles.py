@@ -325,6 +325,13 @@ def observe(boxes: jax.Array) -> jax.Array:
                            axis=-1).reshape(-1)
 
 
+def observe_clearance(arm: ArmGeometry, qpos: jax.Array, boxes: jax.Array,
+                      cap: float) -> jax.Array:
+    """The observation's clearances at ``qpos``: each arm capsule's distance to each of
+    ``boxes`` (K, 7), capped at ``cap``, capsule by capsule -> (c * K,)."""
+    return jnp.minimum(pair_clearance(arm, qpos, boxes), cap).reshape(-1)
+
+
 def set_boxes_in_mujoco(model: mujoco.MjModel, data: mujoco.MjData,
                         obstacles: SceneObstacles, boxes: np.ndarray) -> None:
     """Place an episode's random obstacles ``boxes`` (R, 7) into a C MuJoCo model and data

@@ -14,8 +14,10 @@ Reward r = r_d + r_o + r_a + r_k (eqs. 1-5), each term in ``state.metrics``.
 
 Obstacle scenes (geoms named ``obstacle*``; docs/task.md, "Obstacle scenes") add to this:
 the observation goes on with 8 values per obstacle (``obstacles.observe``: centre, half sizes,
-cos and sin of yaw), ``info['obstacles']`` holds the episode's boxes (K, 7), the arm's
-clearance to them and to the table is checked after every physics substep, a collision
+cos and sin of yaw) and, with ``EnvConfig.observe_clearance``, the clearance of each arm
+capsule to each obstacle (``obstacles.observe_clearance``); ``info['obstacles']`` holds the
+episode's boxes (K, 7), the arm's clearance to them and to the table is checked after every
+physics substep, a collision
 (clearance below ``collision_margin``) ends the episode as a failure with a fifth reward term
 r_c (``collision_reward``), and every reset draws its target (and a randomised scene its
 boxes) until the start pose is clear and the target has a clear tool-down IK pose in range
@@ -127,6 +129,7 @@ class UR5Reach(Env):
         raw = mujoco.MjModel.from_xml_path(str(scene_path(cfg)))
         self.scene_obstacles = obstacles.SceneObstacles.from_model(raw)
         self.has_obstacles = self.scene_obstacles.any
+        self._num_capsules = 0
         if not self.has_obstacles:
             return
         default = EnvConfig()
@@ -135,6 +138,7 @@ class UR5Reach(Env):
             raise ValueError("obstacle scenes need the default actuated and held joints "
                              "(target checks use the 4-joint tool-down IK)")
         self.arm_geometry = obstacles.ArmGeometry.from_model(raw)
+        self._num_capsules = len(self.arm_geometry.capsule_names)
         self._static_boxes = jnp.asarray(self.scene_obstacles.static, jnp.float32)
         self._num_random = len(self.scene_obstacles.random_names)
         self._table_top = self.scene_obstacles.table_top
@@ -142,7 +146,7 @@ class UR5Reach(Env):
     # --- Brax Env interface -------------------------------------------------------------
     @property
     def observation_size(self) -> int:
-        return _observation_size(self.scene_obstacles)
+        return _observation_size(self.cfg, self.scene_obstacles, self._num_capsules)
 
     @property
     def action_size(self) -> int:
@@ -408,7 +412,11 @@ class UR5Reach(Env):
     def _observe(self, data: mjx.Data, info: dict) -> jax.Array:
         if not self.has_obstacles:
             return self._obs(data)
-        return jnp.concatenate([self._obs(data), obstacles.observe(info["obstacles"])])
+        parts = [self._obs(data), obstacles.observe(info["obstacles"])]
+        if self.cfg.observe_clearance:
+            parts.append(obstacles.observe_clearance(self.arm_geometry, data.qpos,
+                                                     info["obstacles"], self.cfg.clearance_cap))
+        return jnp.concatenate(parts)
 
     def _obs(self, data: mjx.Data) -> jax.Array:
         goal = self.target(data)
@@ -445,14 +453,22 @@ def dh_sites_match(model: mujoco.MjModel, arm_qpos_index: np.ndarray,
     return True
 
 
-def _observation_size(scene_obstacles: obstacles.SceneObstacles) -> int:
-    return OBS_SIZE + obstacles.OBS_PER_OBSTACLE * scene_obstacles.count
+def _observation_size(cfg: EnvConfig, scene_obstacles: obstacles.SceneObstacles,
+                      num_capsules: int) -> int:
+    size = OBS_SIZE + obstacles.OBS_PER_OBSTACLE * scene_obstacles.count
+    if scene_obstacles.any and cfg.observe_clearance:
+        size += num_capsules * scene_obstacles.count
+    return size
 
 
 def observation_size(cfg: EnvConfig) -> int:
-    """Length of the observation of the env ``cfg`` builds: 17, plus 8 per obstacle."""
+    """Length of the observation of the env ``cfg`` builds: 17, plus 8 per obstacle, plus
+    with ``observe_clearance`` one per arm capsule and obstacle."""
     model = mujoco.MjModel.from_xml_path(str(scene_path(cfg)))
-    return _observation_size(obstacles.SceneObstacles.from_model(model))
+    scene_obstacles = obstacles.SceneObstacles.from_model(model)
+    capsules = len(obstacles.ArmGeometry.from_model(model).capsule_names) \
+        if scene_obstacles.any else 0
+    return _observation_size(cfg, scene_obstacles, capsules)
 
 
 def make_env(cfg: EnvConfig | None = None, **overrides) -> UR5Reach:
