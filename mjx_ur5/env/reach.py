@@ -18,9 +18,10 @@ cos and sin of yaw) and, with ``EnvConfig.observe_clearance``, the clearance of 
 capsule to each obstacle (``obstacles.observe_clearance``); ``info['obstacles']`` holds the
 episode's boxes (K, 7), the arm's clearance to them and to the table is checked after every
 physics substep, a collision (clearance below ``collision_margin``) ends the episode as a
-failure with a fifth reward term r_c (``collision_reward``), and every reset draws its target (and a randomised scene its
-boxes) until the start pose is clear and the target has a clear tool-down IK pose in range
-(``info['target_valid']`` is 0 for the rare reset where no draw passed). Success follows
+failure with a fifth reward term r_c (``collision_reward``), and every reset draws its
+target (and a randomised scene its boxes) until the start pose is clear and the target has a
+clear tool-down IK pose in range (``info['target_valid']`` is 0 for the rare reset where no
+draw passed). Success follows
 ``EnvConfig.success_rule``: 'pose' needs arrival (d_c < r_ah) with the tool within o_th of
 straight down at the same step, 'arrive' arrival alone; success terminates the episode and
 earns r_a. ``state.metrics`` reports both ``arrived`` and ``pose_success`` whatever the rule.
