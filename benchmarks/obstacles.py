@@ -12,6 +12,8 @@ scene gets OMPL rows only) on the held-out set ``valid_target_set_keys(env, --se
   dense C MuJoCo re-check of every executed path, and time per query = the jit'd batch-1
   latency of one action times the episode's mean steps (a policy answers a query one
   action at a time);
+- the direct move (``baselines.direct``: the tool-down IK pose commanded at once, no
+  planning), judged as the policy is: how many episodes need planning at all;
 - the OMPL sweep for each planner and time limit: its executed paths re-checked per physics
   substep in C MuJoCo, and time per query = IK + planning + simplification;
 - env steps/s of the scene against the free-space task, timed in turn in this process
@@ -45,6 +47,8 @@ import numpy as np  # noqa: E402
 import mjx_ur5  # noqa: E402,F401  (sets the XLA flags before JAX starts)
 from benchmarks.env_sps import make_env_rollout  # noqa: E402
 from benchmarks.provenance import TRAINING_PACKAGES, device_info, versions  # noqa: E402
+from mjx_ur5.baselines.direct import NAME as DIRECT  # noqa: E402
+from mjx_ur5.baselines.direct import direct_actor  # noqa: E402
 from mjx_ur5.env import AutoResetVmap, default_reset_slots, make_env  # noqa: E402
 from mjx_ur5.evaluation.evaluate import checkpoint_actor, evaluate  # noqa: E402
 from mjx_ur5.evaluation.policy import load_policy  # noqa: E402
@@ -94,21 +98,14 @@ def action_latency(act, params, obs_size: int, calls: int = 200) -> float:
     return (time.perf_counter() - t0) / calls
 
 
-def policy_row(run_dir: Path, scene: str, seed: int, num_targets: int) -> dict[str, Any]:
-    policy = load_policy(run_dir)
-    if Path(policy.config.env.scene).name != Path(scene).name:
-        raise SystemExit(f"error: {run_dir} was trained on {policy.config.env.scene!r}, "
-                         f"not {scene!r}")
-    env = make_env(policy.config.env)
-    act, params = checkpoint_actor(policy)
+def actor_row(env, act, params, seed: int, num_targets: int) -> dict[str, Any]:
+    """The measures of deterministic actor ``act`` on the held-out set (``evaluate``, the
+    dense C MuJoCo re-check included); time per query = batch-1 latency x mean steps."""
     result = evaluate(env, act, params, seed, num_targets)
     m = result.per_episode
     touched = (m["recheck_obstacle_contacts"] > 0) | (m["recheck_self_contacts"] > 0)
     per_action = action_latency(act, params, env.observation_size)
-    summary_path = run_dir / "summary.json"
-    summary = json.loads(summary_path.read_text()) if summary_path.is_file() else {}
     return {
-        "method": policy.algo, "checkpoint": str(policy.path), "env_steps": policy.step,
         "success_rate": float(m["success"].mean()),
         "pose_success_rate": float(m["pose_success"].mean()),
         "collision_rate": float(m["collision"].mean()),
@@ -120,9 +117,30 @@ def policy_row(run_dir: Path, scene: str, seed: int, num_targets: int) -> dict[s
         "seconds_per_query": per_action * float(m["steps"].mean()),
         "ee_path_length_median": float(np.median(m["ee_path_length"])),
         "jerk_rms_median": float(np.nanmedian(m["jerk_rms"])),
-        "train_seconds": summary.get("wall_seconds"),
         "eval_rollout_seconds": result.rollout_seconds,
     }
+
+
+def policy_row(run_dir: Path, scene: str, seed: int, num_targets: int) -> dict[str, Any]:
+    policy = load_policy(run_dir)
+    if Path(policy.config.env.scene).name != Path(scene).name:
+        raise SystemExit(f"error: {run_dir} was trained on {policy.config.env.scene!r}, "
+                         f"not {scene!r}")
+    env = make_env(policy.config.env)
+    act, params = checkpoint_actor(policy)
+    summary_path = run_dir / "summary.json"
+    summary = json.loads(summary_path.read_text()) if summary_path.is_file() else {}
+    return {"method": policy.algo, "checkpoint": str(policy.path), "env_steps": policy.step,
+            **actor_row(env, act, params, seed, num_targets),
+            "train_seconds": summary.get("wall_seconds")}
+
+
+def direct_row(scene: str, seed: int, num_targets: int) -> dict[str, Any]:
+    """The no-planning baseline (``baselines.direct``) on the scene's default env."""
+    env = make_env(scene=scene)
+    act, params = direct_actor(env)
+    return {"method": DIRECT, **actor_row(env, act, params, seed, num_targets),
+            "train_seconds": None}
 
 
 def ompl_rows(scene: str, seed: int, num_targets: int, planners: list[str],
@@ -155,7 +173,8 @@ def main(argv: list[str] | None = None) -> int:
                    help="an obstacle scene and, optionally, a run trained on it (repeat)")
     p.add_argument("--seed", type=int, default=0, help="held-out set seed")
     p.add_argument("--num-targets", type=int, default=1000)
-    p.add_argument("--planners", nargs="+", default=["RRTConnect"])
+    p.add_argument("--planners", nargs="*", default=["RRTConnect"],
+                   help="OMPL planners (none named: no OMPL rows)")
     p.add_argument("--time-limits", type=float, nargs="+", default=[1.0])
     p.add_argument("--workers", type=int, default=0, help="OMPL processes (0: one per core)")
     p.add_argument("--sps-envs", type=int, default=256,
@@ -181,8 +200,10 @@ def main(argv: list[str] | None = None) -> int:
         sps = rates.get(scene, {}).get("default")
         rows = [] if run_dir is None else [policy_row(run_dir, scene, args.seed,
                                                       args.num_targets)]
-        rows += ompl_rows(scene, args.seed, args.num_targets, args.planners, args.time_limits,
-                          args.workers)
+        rows.append(direct_row(scene, args.seed, args.num_targets))
+        if args.planners:
+            rows += ompl_rows(scene, args.seed, args.num_targets, args.planners,
+                              args.time_limits, args.workers)
         document["scenes"].append({
             "scene": scene, "num_targets": args.num_targets, "env_steps_per_s": sps,
             "free_space_env_steps_per_s": free,

@@ -16,7 +16,7 @@ import typing
 from typing import Any
 
 from mjx_ur5.config import RunConfig, TrainConfig, backend_defaults
-from mjx_ur5.env.config import EnvConfig
+from mjx_ur5.env.config import ACTION_MODES, EnvConfig
 from mjx_ur5.learner.agent import LearnerConfig
 from mjx_ur5.messages import OneLineParser
 
@@ -56,7 +56,7 @@ def _add_field(group, field: dataclasses.Field, hint, default: Any, doc: str) ->
         if field.name == "algo":
             kwargs["choices"] = ("ddpg", "td3")
         if field.name == "action_mode":
-            kwargs["choices"] = ("absolute", "delta")
+            kwargs["choices"] = ACTION_MODES
         if field.name == "success_rule":
             kwargs["choices"] = ("pose", "arrive")
     group.add_argument(_flag(field.name), help=help_text, **kwargs)

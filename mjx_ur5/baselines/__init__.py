@@ -1,4 +1,7 @@
-"""The OMPL planning baseline: the paper's "standard path planning method", rebuilt here.
+"""The planning baselines: OMPL (the paper's "standard path planning method", rebuilt here)
+and the direct move without planning.
+
+  direct.py      the tool-down IK pose commanded at once, as an actor for ``evaluate``
 
   ik.py          closed-form UR5 inverse kinematics (8 solutions), the reach-down goal
   collision.py   C MuJoCo collision checking of joint configurations on the task scene,

@@ -98,6 +98,10 @@ def export(policy: CheckpointPolicy, out: str | Path,
     if observation_size(policy.config.env) != OBS_SIZE:
         raise ValueError(f"{policy.path} was trained on the obstacle scene "
                          f"{policy.config.env.scene!r}; export covers the free-space task only")
+    if policy.config.env.action_mode == "residual":
+        raise ValueError(f"{policy.path} acts in the 'residual' mode, whose actions offset an "
+                         "IK pose the exported files do not compute; export covers the "
+                         "'absolute' and 'delta' modes")
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     arrays = policy_arrays(policy)

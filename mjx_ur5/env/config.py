@@ -8,7 +8,7 @@ from pathlib import Path
 
 SCENE_DIR = Path(__file__).resolve().parents[2] / "scenes"
 ARM_JOINTS = ("shoulder_pan", "shoulder_lift", "elbow", "wrist_1", "wrist_2", "wrist_3")
-ACTION_MODES = ("absolute", "delta")
+ACTION_MODES = ("absolute", "delta", "residual")
 SUCCESS_RULES = ("pose", "arrive")
 
 
@@ -45,7 +45,11 @@ class EnvConfig:
 
     action_mode: str = "absolute"
     """'absolute': action in [-1, 1] maps onto each joint's allowable range (the paper's reading);
-    'delta': action scales a bounded increment of the joint target."""
+    'delta': action scales a bounded increment of the joint target; 'residual': action
+    offsets the target's tool-down IK pose (computed at reset) by up to ``residual_range``
+    per joint, so that a zero action is the direct move to the goal pose."""
+    residual_range: float = 1.0
+    """'residual' mode only: the offset, rad, of an action of +-1 from the IK pose."""
     max_joint_speed: float = math.pi
     """Rate limit of the joint targets, rad/s (UR5: 180 deg/s). In 'delta' mode an action of
     +-1 moves the target by this speed times ``control_dt``."""
@@ -150,8 +154,8 @@ def validate(cfg: EnvConfig) -> None:
                          f"{cfg.success_rule!r}")
     if cfg.action_mode not in ACTION_MODES:
         raise ValueError(f"action_mode must be one of {ACTION_MODES}, got {cfg.action_mode!r}")
-    positive = ("control_dt", "max_joint_speed", "arrive_threshold", "orientation_threshold",
-                "smoothness_threshold")
+    positive = ("control_dt", "max_joint_speed", "residual_range", "arrive_threshold",
+                "orientation_threshold", "smoothness_threshold")
     for field in positive:
         if not getattr(cfg, field) > 0:
             raise ValueError(f"{field} must be > 0, got {getattr(cfg, field)}")
@@ -174,6 +178,10 @@ def validate(cfg: EnvConfig) -> None:
         lo, hi = getattr(cfg, field)
         if not lo < hi:
             raise ValueError(f"workspace {field} = ({lo}, {hi}) is empty: need low < high")
+    if cfg.action_mode == "residual" and tuple(cfg.actuated_joints) != \
+            EnvConfig.__dataclass_fields__["actuated_joints"].default:
+        raise ValueError("action_mode 'residual' offsets the 4-joint tool-down IK pose: it "
+                         "needs the default actuated joints")
     if cfg.obstacle_half_width[0] <= 0 or cfg.obstacle_height[0] <= 0:
         raise ValueError("obstacle_half_width and obstacle_height must be positive")
     if cfg.target_radius[0] <= 0:

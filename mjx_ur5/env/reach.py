@@ -165,7 +165,7 @@ class UR5Reach(Env):
         data = self._kinematics(data)
         extra_info = {}
         if self.has_obstacles:
-            target, boxes, valid, clear = self._draw_clear_episode(k_target, data)
+            target, boxes, valid, clear, goal_q = self._draw_clear_episode(k_target, data)
             mocap = data.mocap_pos
             if self._num_random:
                 mocap = mocap.at[self.scene_obstacles.random_mocap].set(
@@ -175,6 +175,11 @@ class UR5Reach(Env):
         else:
             target = targets.sample_target(k_target, self.cfg, data.site_xpos[self._ee])
             data = data.replace(mocap_pos=data.mocap_pos.at[0].set(target))
+            if self.cfg.action_mode == "residual":
+                goal_q = self.tool_down_goal(target)[0]
+        if self.cfg.action_mode == "residual":
+            # The IK pose the actions offset: the one the obstacle checks found clear.
+            extra_info["goal_q"] = goal_q[:len(self.cfg.actuated_joints)]
         distance = self._distance(data)
         zero = jnp.zeros(())
         metrics = {name: zero for name in REWARD_TERMS}
@@ -203,6 +208,9 @@ class UR5Reach(Env):
         joint_target = state.info["joint_target"]
         if cfg.action_mode == "absolute":
             goal = self._low + (action + 1.0) * 0.5 * (self._high - self._low)
+        elif cfg.action_mode == "residual":
+            goal = jnp.clip(state.info["goal_q"] + action * cfg.residual_range, self._low,
+                            self._high)
         else:
             goal = jnp.clip(joint_target + action * self._max_step, self._low, self._high)
         # Both ends lie in the (convex) allowable box, so the rate-limited target does too.
@@ -306,7 +314,8 @@ class UR5Reach(Env):
         return obstacles.clearance(self.arm_geometry, qpos, boxes, self._table_top)
 
     def _draw_clear_episode(self, key: jax.Array, data: mjx.Data):
-        """(target, boxes, valid, start clearance) of a reset in an obstacle scene.
+        """(target, boxes, valid, start clearance, IK pose (6,)) of a reset in an obstacle
+        scene.
 
         Draws layouts (randomised scenes) and targets; a pair passes when the start pose is
         clear of the layout and the target is far enough from the start and has a tool-down
@@ -341,7 +350,7 @@ class UR5Reach(Env):
         pick = jnp.argmax(passed)
         layout = pick // per_layout
         return (points.reshape(-1, 3)[pick], boxes[layout], passed.any().astype(jnp.float32),
-                start_clear[layout])
+                start_clear[layout], goals[pick])
 
     def tool_down_goal(self, point: jax.Array) -> tuple[jax.Array, jax.Array]:
         """(q (6,), ok): a tool-down IK pose of the end effector at ``point`` whose actuated

@@ -114,6 +114,9 @@ class UR5ReachEnv(gymnasium.Env):
             raise ValueError(f"scene {cfg.scene!r} has obstacles; the Gymnasium env covers the "
                              "free-space task only (train and evaluate obstacle scenes with "
                              "train.py and eval.py)")
+        if cfg.action_mode == "residual":
+            raise ValueError("the Gymnasium env takes the 'absolute' and 'delta' action modes, "
+                             "not 'residual' (train and evaluate it with train.py and eval.py)")
         self.model = m = load_model(cfg)
         self.servo_gain_scale = servo_gain_scale
         if servo_gain_scale != 1.0:

@@ -1,0 +1,105 @@
+"""The no-planning baseline: the tool-down IK pose commanded at once."""
+
+from __future__ import annotations
+
+import json
+
+import jax
+import numpy as np
+import pytest
+
+from benchmarks import obstacles as obstacles_benchmark
+from mjx_ur5.baselines.direct import NAME, direct_actor
+from mjx_ur5.env import make_env
+from mjx_ur5.evaluation.evaluate import evaluate
+
+
+def test_action_decodes_to_the_tool_down_goal():
+    """The env's absolute mapping (low + (a + 1) / 2 (high - low)) turns the actor's action
+    back into the IK pose of the observed target."""
+    env = make_env()
+    act, params = direct_actor(env)
+    states = jax.vmap(env.reset)(jax.random.split(jax.random.PRNGKey(3), 8))
+    action = np.asarray(act(params, states.obs))
+    low, high = np.asarray(env.cfg.allowable_low), np.asarray(env.cfg.allowable_high)
+    commanded = low + (action + 1.0) / 2.0 * (high - low)
+    for i in range(8):
+        q, ok = env.tool_down_goal(states.pipeline_state.mocap_pos[i, 0])
+        assert bool(ok)
+        np.testing.assert_allclose(commanded[i], np.asarray(q[:4]), atol=1e-5)
+    assert (np.abs(action) <= 1.0 + 1e-6).all()
+
+
+def test_direct_move_reaches_every_free_space_target_given_time():
+    """In free space nothing blocks the servos: with episodes long enough for the largest
+    pan (3 pi at pi rad/s), every episode ends in pose success at the IK pose."""
+    env = make_env(episode_length=400)
+    act, params = direct_actor(env)
+    result = evaluate(env, act, params, seed=0, num_targets=16)
+    assert result.per_episode["pose_success"].all()
+
+
+def test_direct_move_needs_the_absolute_action_mode():
+    with pytest.raises(ValueError, match="absolute"):
+        direct_actor(make_env(action_mode="delta"))
+
+
+def test_obstacles_benchmark_reports_the_direct_move(tmp_path):
+    """The benchmark without a run or OMPL: one direct-move row per scene, its rates
+    consistent (pose success within arrival, collisions and successes apart)."""
+    out = tmp_path / "obstacles.json"
+    assert obstacles_benchmark.main(["--json", str(out), "--scene", "pillar.xml",
+                                     "--num-targets", "8", "--planners", "--sps-envs", "0"]) == 0
+    report = json.loads(out.read_text())
+    (scene,) = report["scenes"]
+    (row,) = scene["rows"]
+    assert row["method"] == NAME and row["train_seconds"] is None
+    assert 0.0 <= row["pose_success_rate"] <= row["success_rate"] <= 1.0
+    assert row["success_rate"] + row["collision_rate"] <= 1.0 + 1e-9
+    assert row["seconds_per_query"] > 0
+
+
+def test_residual_mode_offsets_the_ik_pose():
+    """'residual': the reset keeps the target's IK pose, a zero action servoes towards it at
+    the rate limit, +-1 towards the pose offset by residual_range (clipped to the range)."""
+    env = make_env(action_mode="residual", residual_range=0.5)
+    state = env.reset(jax.random.PRNGKey(4))
+    goal_q = np.asarray(state.info["goal_q"])
+    q, ok = env.tool_down_goal(state.pipeline_state.mocap_pos[0])
+    assert bool(ok)
+    np.testing.assert_allclose(goal_q, np.asarray(q[:4]), atol=1e-6)
+    low, high = np.asarray(env.cfg.allowable_low), np.asarray(env.cfg.allowable_high)
+    max_step = env.cfg.max_joint_speed * env.cfg.control_dt
+    start = np.asarray(state.info["joint_target"])
+    for action, offset in ((0.0, 0.0), (1.0, 0.5), (-1.0, -0.5)):
+        new = env.step(state, np.full(4, action, np.float32))
+        aim = np.clip(goal_q + offset, low, high)
+        np.testing.assert_allclose(np.asarray(new.info["joint_target"]),
+                                   start + np.clip(aim - start, -max_step, max_step), atol=1e-6)
+
+
+def test_zero_residual_is_the_direct_move():
+    """In the pillar scene, the residual mode's zero action and the direct move in the
+    absolute mode drive the same episodes to the same ends."""
+    residual = make_env(scene="pillar.xml", action_mode="residual")
+    absolute = make_env(scene="pillar.xml")
+    act, params = direct_actor(absolute)
+    direct = evaluate(absolute, act, params, seed=0, num_targets=8).per_episode
+    zero = evaluate(residual, lambda p, obs: jax.numpy.zeros((*obs.shape[:-1], 4)), {},
+                    seed=0, num_targets=8).per_episode
+    for key in ("success", "pose_success", "collision", "steps"):
+        np.testing.assert_array_equal(direct[key], zero[key])
+    np.testing.assert_allclose(direct["final_distance"], zero["final_distance"], atol=1e-4)
+
+
+def test_residual_mode_is_refused_where_it_cannot_run(tmp_path):
+    from mjx_ur5.gym_env.reach import UR5ReachEnv
+
+    with pytest.raises(ValueError, match="residual"):
+        UR5ReachEnv(make_env(action_mode="residual").cfg)
+    with pytest.raises(ValueError, match="actuated joints"):
+        make_env(action_mode="residual", actuated_joints=("shoulder_pan", "shoulder_lift",
+                                                          "elbow"),
+                 allowable_low=(-3.0, -2.3, 0.0), allowable_high=(3.0, 0.0, 2.8),
+                 home=(0.0, -1.5, 1.5), held_joints=("wrist_1", "wrist_2", "wrist_3"),
+                 held_positions=(-1.5, -1.5, 0.0))
