@@ -81,6 +81,32 @@ def _leaves_equal(a, b) -> bool:
                                                     strict=True))
 
 
+# --- initialisation ------------------------------------------------------------------------
+def test_actor_final_init_bounds_the_output_layer_and_the_first_actions():
+    """actor_final_init > 0: the output layer's weights and biases lie in +-that bound (not
+    all equal), the hidden layers keep Flax's init, and the first actions are near 0; the
+    policy is still the numpy reference's. 0 keeps Flax's output layer."""
+    obs = np.random.default_rng(0).normal(size=(64, OBS))
+    small = init_learner(jax.random.PRNGKey(0), LearnerConfig(**TINY, actor_final_init=3e-3),
+                         OBS, ACT)
+    plain = init_learner(jax.random.PRNGKey(0), LearnerConfig(**TINY), OBS, ACT)
+    (*hidden, (kernel, bias)) = _dense_layers(small.actor_params)
+    (*plain_hidden, (plain_kernel, _)) = _dense_layers(plain.actor_params)
+    for leaf in (kernel, bias):
+        assert np.abs(leaf).max() <= 3e-3 and np.ptp(leaf) > 1e-3
+    assert np.abs(plain_kernel).max() > 3e-2
+    for (k, b), (pk, pb) in zip(hidden, plain_hidden, strict=True):
+        np.testing.assert_array_equal(k, pk)
+        np.testing.assert_array_equal(b, pb)
+    cfg = LearnerConfig(**TINY, actor_final_init=3e-3)
+    action = np.asarray(policy_action(cfg, small.actor_params, jnp.asarray(obs, jnp.float32),
+                                      ACT))
+    np.testing.assert_allclose(action, np_actor(small.actor_params, obs), atol=1e-5)
+    assert np.abs(action).max() < 0.05
+    with pytest.raises(ValueError, match="actor_final_init"):
+        LearnerConfig(actor_final_init=-1.0)
+
+
 # --- TD targets and losses -----------------------------------------------------------------
 def test_td3_target_without_noise_is_min_of_target_critics():
     cfg = LearnerConfig(algo="td3", target_noise=0.0, gamma=0.9, **TINY)

@@ -38,6 +38,10 @@ class LearnerConfig:
     """Widths of the actor's dense ReLU layers (the paper's Fig. 2 has three)."""
     critic_hidden: tuple[int, ...] = (256, 256, 256)
     """Widths of each critic's dense ReLU layers."""
+    actor_final_init: float = 0.0
+    """> 0: the actor's output layer starts uniform in +-this (DDPG's paper: 3e-3), so the
+    first policy acts near 0 (in the 'residual' action mode: the direct move); 0: Flax's
+    default initialisers."""
     actor_lr: float = 3e-4
     """Adam learning rate of the actor."""
     critic_lr: float = 3e-4
@@ -76,6 +80,8 @@ class LearnerConfig:
             raise ValueError("network widths must be positive")
         if self.target_noise < 0 or self.target_noise_clip < 0 or self.max_grad_norm < 0:
             raise ValueError("target_noise, target_noise_clip and max_grad_norm must be >= 0")
+        if self.actor_final_init < 0:
+            raise ValueError(f"actor_final_init must be >= 0, got {self.actor_final_init}")
 
     @property
     def num_critics(self) -> int:
@@ -104,7 +110,8 @@ class LearnerState:
 
 
 def _networks(cfg: LearnerConfig, action_size: int) -> tuple[Actor, Critic]:
-    return Actor(action_size, tuple(cfg.actor_hidden)), Critic(tuple(cfg.critic_hidden))
+    return (Actor(action_size, tuple(cfg.actor_hidden), cfg.actor_final_init),
+            Critic(tuple(cfg.critic_hidden)))
 
 
 def _optimizer(lr: float, max_grad_norm: float) -> optax.GradientTransformation:

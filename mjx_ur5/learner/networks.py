@@ -5,6 +5,7 @@ from __future__ import annotations
 from collections.abc import Sequence
 
 import flax.linen as nn
+import jax
 import jax.numpy as jnp
 
 
@@ -13,13 +14,28 @@ class Actor(nn.Module):
 
     action_size: int
     hidden: Sequence[int] = (256, 256, 256)
+    final_init: float = 0.0
+    """> 0: the output layer's weights and biases start uniform in +-final_init (Lillicrap et
+    al. 2016 use 3e-3), so the first actions are near 0; 0: Flax's default initialisers."""
 
     @nn.compact
     def __call__(self, obs: jnp.ndarray) -> jnp.ndarray:  # (..., obs) -> (..., action)
         x = obs
         for width in self.hidden:
             x = nn.relu(nn.Dense(width)(x))
-        return nn.tanh(nn.Dense(self.action_size)(x))
+        if self.final_init > 0:
+            init = _symmetric_uniform(self.final_init)
+            out = nn.Dense(self.action_size, kernel_init=init, bias_init=init)
+        else:
+            out = nn.Dense(self.action_size)
+        return nn.tanh(out(x))
+
+
+def _symmetric_uniform(scale: float):
+    """A Flax initialiser drawing uniformly from [-scale, scale)."""
+    def init(key, shape, dtype=jnp.float32):
+        return jax.random.uniform(key, shape, dtype, -scale, scale)
+    return init
 
 
 class Critic(nn.Module):
