@@ -245,6 +245,34 @@ def test_policy_delay_schedules_actor_and_target_updates(algo, actor_updates):
     assert step._cache_size() == 1
 
 
+@pytest.mark.parametrize("algo, actor_updates", [("td3", (4,)), ("ddpg", (3, 4, 5))])
+def test_critic_warmup_holds_the_actor_while_the_targets_follow(algo, actor_updates):
+    """critic_warmup = 3: the actor and its optimiser stay put for the first 3 updates; the
+    targets still move on schedule (every update for DDPG, every 2nd for TD3), towards the
+    new critic and the unchanged actor; then the schedule is the usual one."""
+    cfg = LearnerConfig(algo=algo, policy_delay=2, tau=0.1, critic_warmup=3, **TINY)
+    state = init_learner(jax.random.PRNGKey(0), cfg, OBS, ACT)
+    normalizer = Normalizer.create(OBS, enabled=False)
+    step = jax.jit(lambda s, b, k: update(cfg, s, b, normalizer, k))
+    for i in range(6):
+        new, info = step(state, _batch(10 + i), jax.random.PRNGKey(i))
+        moved = i in actor_updates
+        periodic = i % cfg.effective_policy_delay == 0
+        assert float(info["actor_updated"]) == float(moved)
+        assert _leaves_equal(new.actor_params, state.actor_params) != moved, i
+        assert _leaves_equal(new.actor_opt_state, state.actor_opt_state) != moved, i
+        for online, target in (("critic_params", "target_critic_params"),
+                               ("actor_params", "target_actor_params")):
+            for got, o, t in zip(jax.tree.leaves(getattr(new, target)),
+                                 jax.tree.leaves(getattr(new, online)),
+                                 jax.tree.leaves(getattr(state, target)), strict=True):
+                want = 0.1 * np.asarray(o) + 0.9 * np.asarray(t) if periodic else t
+                np.testing.assert_allclose(got, want, rtol=1e-5, atol=1e-7)
+        state = new
+    with pytest.raises(ValueError, match="critic_warmup"):
+        LearnerConfig(critic_warmup=-1)
+
+
 def test_update_normalises_obs_and_next_obs():
     """Updating on raw observations with statistics equals updating on pre-normalised ones."""
     cfg = LearnerConfig(algo="td3", target_noise=0.0, **TINY)

@@ -58,6 +58,11 @@ class LearnerConfig:
     """TD3: critic updates per actor and target update (DDPG always uses 1)."""
     max_grad_norm: float = 0.0
     """Global gradient-norm clip; 0 disables it."""
+    critic_warmup: int = 0
+    """Critic updates before the actor's first one (the targets follow on schedule): the
+    critic first learns the initial policy's values, so the actor's first steps follow a
+    trained critic (with ``actor_final_init``, a policy that starts as a good controller
+    keeps it). 0: the actor learns from the first update."""
     n_step: int = 3
     """Steps of reward summed before bootstrapping (n-step returns, cut at episode ends and at
     the end of each training iteration's chunk of env steps); 1 is Algorithm 1's target."""
@@ -80,6 +85,8 @@ class LearnerConfig:
             raise ValueError("network widths must be positive")
         if self.target_noise < 0 or self.target_noise_clip < 0 or self.max_grad_norm < 0:
             raise ValueError("target_noise, target_noise_clip and max_grad_norm must be >= 0")
+        if not isinstance(self.critic_warmup, int) or self.critic_warmup < 0:
+            raise ValueError(f"critic_warmup must be an integer >= 0, got {self.critic_warmup!r}")
         if self.actor_final_init < 0:
             raise ValueError(f"actor_final_init must be >= 0, got {self.actor_final_init}")
 
@@ -227,11 +234,18 @@ def update(cfg: LearnerConfig, state: LearnerState, batch: Transition, normalize
                                                       cfg.tau),
                 polyak(state.target_critic_params, critic_params, cfg.tau), a_loss)
 
-    def hold(_):
-        return (state.actor_params, state.actor_opt_state, state.target_actor_params,
-                state.target_critic_params, jnp.zeros(()))
+    periodic = (state.updates % cfg.effective_policy_delay) == 0
 
-    actor_due = (state.updates % cfg.effective_policy_delay) == 0
+    def hold(_):
+        # During the critic's warm-up the targets still follow on schedule; the actor waits.
+        targets = jax.lax.cond(
+            periodic,
+            lambda: (polyak(state.target_actor_params, state.actor_params, cfg.tau),
+                     polyak(state.target_critic_params, critic_params, cfg.tau)),
+            lambda: (state.target_actor_params, state.target_critic_params))
+        return (state.actor_params, state.actor_opt_state, *targets, jnp.zeros(()))
+
+    actor_due = periodic & (state.updates >= cfg.critic_warmup)
     actor_params, actor_opt_state, target_actor, target_critic, a_loss = jax.lax.cond(
         actor_due, actor_step, hold, None)
     new_state = LearnerState(
