@@ -205,6 +205,18 @@ def test_actor_loss_is_minus_mean_q1_of_the_policy_action():
     assert not np.isclose(-q[1].mean(), -q[0].mean(), rtol=1e-3)  # Q_2 would give another value
 
 
+def test_action_penalty_adds_lambda_mean_squared_action():
+    cfg = LearnerConfig(algo="td3", action_penalty=0.3, **TINY)
+    state, batch = _state(cfg), _batch(7)
+    loss = actor_loss(state.actor_params, cfg, state.critic_params, batch.obs, ACT)
+    action = np_actor(state.actor_params, batch.obs)
+    q = np_critics(state.critic_params, np.asarray(batch.obs), action)
+    want = -q[0].mean() + 0.3 * (action**2).sum(-1).mean()
+    np.testing.assert_allclose(float(loss), want, rtol=1e-5)
+    with pytest.raises(ValueError, match="action_penalty"):
+        LearnerConfig(action_penalty=-0.1)
+
+
 def test_polyak_is_tau_online_plus_one_minus_tau_target():
     rng = np.random.default_rng(8)
     target = {"a": rng.normal(size=(3, 4)), "b": {"c": rng.normal(size=5)}}

@@ -63,6 +63,10 @@ class LearnerConfig:
     critic first learns the initial policy's values, so the actor's first steps follow a
     trained critic (with ``actor_final_init``, a policy that starts as a good controller
     keeps it). 0: the actor learns from the first update."""
+    action_penalty: float = 0.0
+    """lambda: the actor's loss gains lambda mean |phi(s)|^2, a pull towards the zero action
+    (in the 'residual' action mode: towards the direct move) that the critic's gain must
+    outweigh. 0: the plain DDPG / TD3 actor loss."""
     n_step: int = 3
     """Steps of reward summed before bootstrapping (n-step returns, cut at episode ends and at
     the end of each training iteration's chunk of env steps); 1 is Algorithm 1's target."""
@@ -87,6 +91,8 @@ class LearnerConfig:
             raise ValueError("target_noise, target_noise_clip and max_grad_norm must be >= 0")
         if not isinstance(self.critic_warmup, int) or self.critic_warmup < 0:
             raise ValueError(f"critic_warmup must be an integer >= 0, got {self.critic_warmup!r}")
+        if self.action_penalty < 0:
+            raise ValueError(f"action_penalty must be >= 0, got {self.action_penalty}")
         if self.actor_final_init < 0:
             raise ValueError(f"actor_final_init must be >= 0, got {self.actor_final_init}")
 
@@ -188,10 +194,14 @@ def critic_loss(critic_params: dict, cfg: LearnerConfig, batch: Transition,
 
 def actor_loss(actor_params: dict, cfg: LearnerConfig, critic_params: dict,
                obs: jnp.ndarray, action_size: int) -> jnp.ndarray:
-    """-mean_j Q_1(s_j, phi(s_j)): descending it ascends J of Algorithm 1, line 14."""
+    """-mean_j Q_1(s_j, phi(s_j)): descending it ascends J of Algorithm 1, line 14; with
+    ``action_penalty`` lambda > 0, plus lambda mean_j |phi(s_j)|^2."""
     action = policy_action(cfg, actor_params, obs, action_size)
     first_critic = jax.tree.map(lambda leaf: leaf[:1], critic_params)
-    return -q_values(cfg, first_critic, obs, action)[0].mean()
+    loss = -q_values(cfg, first_critic, obs, action)[0].mean()
+    if cfg.action_penalty > 0:
+        loss = loss + cfg.action_penalty * jnp.sum(action**2, axis=-1).mean()
+    return loss
 
 
 def polyak(target: dict, online: dict, tau: float) -> dict:
