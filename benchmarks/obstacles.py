@@ -196,11 +196,14 @@ def main(argv: list[str] | None = None) -> int:
     document = {"benchmark": "obstacles", "device": device_info(),
                 "date": datetime.date.today().isoformat(),
                 "versions": versions(TRAINING_PACKAGES), "seed": args.seed, "scenes": []}
+    direct_rows: dict[str, dict[str, Any]] = {}   # one per scene, however many runs it has
     for scene, run_dir in pairs:
         sps = rates.get(scene, {}).get("default")
         rows = [] if run_dir is None else [policy_row(run_dir, scene, args.seed,
                                                       args.num_targets)]
-        rows.append(direct_row(scene, args.seed, args.num_targets))
+        if scene not in direct_rows:
+            direct_rows[scene] = direct_row(scene, args.seed, args.num_targets)
+        rows.append(direct_rows[scene])
         if args.planners:
             rows += ompl_rows(scene, args.seed, args.num_targets, args.planners,
                               args.time_limits, args.workers)
