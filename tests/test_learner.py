@@ -229,6 +229,18 @@ def test_polyak_is_tau_online_plus_one_minus_tau_target():
 
 
 # --- update schedule -----------------------------------------------------------------------
+def _assert_targets_followed(new, old, tau: float) -> None:
+    """Each target network of ``new`` is tau x its online network in ``new`` plus (1 - tau) x
+    the target of ``old`` (Algorithm 1, lines 16-17; tau 0: the targets stayed put)."""
+    for online, target in (("critic_params", "target_critic_params"),
+                           ("actor_params", "target_actor_params")):
+        for got, o, t in zip(jax.tree.leaves(getattr(new, target)),
+                             jax.tree.leaves(getattr(new, online)),
+                             jax.tree.leaves(getattr(old, target)), strict=True):
+            np.testing.assert_allclose(got, tau * np.asarray(o) + (1 - tau) * np.asarray(t),
+                                       rtol=1e-5, atol=1e-7)
+
+
 @pytest.mark.parametrize("algo, actor_updates", [("td3", (0, 2, 4)), ("ddpg", tuple(range(6)))])
 def test_policy_delay_schedules_actor_and_target_updates(algo, actor_updates):
     cfg = LearnerConfig(algo=algo, policy_delay=2, tau=0.1, **TINY)
@@ -244,13 +256,7 @@ def test_policy_delay_schedules_actor_and_target_updates(algo, actor_updates):
         for name in ("actor_params", "target_actor_params", "target_critic_params"):
             assert _leaves_equal(getattr(new, name), getattr(state, name)) != moved, (i, name)
         if moved:  # targets track the freshly updated online networks (lines 16-17)
-            for online, target in (("critic_params", "target_critic_params"),
-                                   ("actor_params", "target_actor_params")):
-                for got, o, t in zip(jax.tree.leaves(getattr(new, target)),
-                                     jax.tree.leaves(getattr(new, online)),
-                                     jax.tree.leaves(getattr(state, target)), strict=True):
-                    np.testing.assert_allclose(got, 0.1 * np.asarray(o) + 0.9 * np.asarray(t),
-                                               rtol=1e-5, atol=1e-7)
+            _assert_targets_followed(new, state, 0.1)
         else:
             assert float(info["actor_loss"]) == 0.0
         state = new
@@ -273,13 +279,7 @@ def test_critic_warmup_holds_the_actor_while_the_targets_follow(algo, actor_upda
         assert float(info["actor_updated"]) == float(moved)
         assert _leaves_equal(new.actor_params, state.actor_params) != moved, i
         assert _leaves_equal(new.actor_opt_state, state.actor_opt_state) != moved, i
-        for online, target in (("critic_params", "target_critic_params"),
-                               ("actor_params", "target_actor_params")):
-            for got, o, t in zip(jax.tree.leaves(getattr(new, target)),
-                                 jax.tree.leaves(getattr(new, online)),
-                                 jax.tree.leaves(getattr(state, target)), strict=True):
-                want = 0.1 * np.asarray(o) + 0.9 * np.asarray(t) if periodic else t
-                np.testing.assert_allclose(got, want, rtol=1e-5, atol=1e-7)
+        _assert_targets_followed(new, state, 0.1 if periodic else 0.0)
         state = new
     with pytest.raises(ValueError, match="critic_warmup"):
         LearnerConfig(critic_warmup=-1)
