@@ -241,12 +241,17 @@ def _assert_targets_followed(new, old, tau: float) -> None:
                                        rtol=1e-5, atol=1e-7)
 
 
+def _learner_and_update(cfg: LearnerConfig):
+    """A fresh learner of ``cfg`` and its jit'd ``update`` without normalisation."""
+    normalizer = Normalizer.create(OBS, enabled=False)
+    return (init_learner(jax.random.PRNGKey(0), cfg, OBS, ACT),
+            jax.jit(lambda s, b, k: update(cfg, s, b, normalizer, k)))
+
+
 @pytest.mark.parametrize("algo, actor_updates", [("td3", (0, 2, 4)), ("ddpg", tuple(range(6)))])
 def test_policy_delay_schedules_actor_and_target_updates(algo, actor_updates):
     cfg = LearnerConfig(algo=algo, policy_delay=2, tau=0.1, **TINY)
-    state = init_learner(jax.random.PRNGKey(0), cfg, OBS, ACT)
-    normalizer = Normalizer.create(OBS, enabled=False)
-    step = jax.jit(lambda s, b, k: update(cfg, s, b, normalizer, k))
+    state, step = _learner_and_update(cfg)
     for i in range(6):
         new, info = step(state, _batch(10 + i), jax.random.PRNGKey(i))
         moved = i in actor_updates
@@ -269,9 +274,7 @@ def test_critic_warmup_holds_the_actor_while_the_targets_follow(algo, actor_upda
     targets still move on schedule (every update for DDPG, every 2nd for TD3), towards the
     new critic and the unchanged actor; then the schedule is the usual one."""
     cfg = LearnerConfig(algo=algo, policy_delay=2, tau=0.1, critic_warmup=3, **TINY)
-    state = init_learner(jax.random.PRNGKey(0), cfg, OBS, ACT)
-    normalizer = Normalizer.create(OBS, enabled=False)
-    step = jax.jit(lambda s, b, k: update(cfg, s, b, normalizer, k))
+    state, step = _learner_and_update(cfg)
     for i in range(6):
         new, info = step(state, _batch(10 + i), jax.random.PRNGKey(i))
         moved = i in actor_updates
