@@ -239,25 +239,21 @@ def update(cfg: LearnerConfig, state: LearnerState, batch: Transition, normalize
         a_grads = mean(a_grads)
         a_updates, actor_opt_state = _optimizer(cfg.actor_lr, cfg.max_grad_norm).update(
             a_grads, state.actor_opt_state, state.actor_params)
-        actor_params = optax.apply_updates(state.actor_params, a_updates)
-        return (actor_params, actor_opt_state, polyak(state.target_actor_params, actor_params,
-                                                      cfg.tau),
-                polyak(state.target_critic_params, critic_params, cfg.tau), a_loss)
-
-    periodic = (state.updates % cfg.effective_policy_delay) == 0
+        return optax.apply_updates(state.actor_params, a_updates), actor_opt_state, a_loss
 
     def hold(_):
-        # During the critic's warm-up the targets still follow on schedule; the actor waits.
-        targets = jax.lax.cond(
-            periodic,
-            lambda: (polyak(state.target_actor_params, state.actor_params, cfg.tau),
-                     polyak(state.target_critic_params, critic_params, cfg.tau)),
-            lambda: (state.target_actor_params, state.target_critic_params))
-        return (state.actor_params, state.actor_opt_state, *targets, jnp.zeros(()))
+        return state.actor_params, state.actor_opt_state, jnp.zeros(())
 
+    # The targets follow every policy_delay updates (lines 16-17), towards the actor just
+    # updated; during the critic's warm-up (critic_warmup) they follow while the actor waits.
+    periodic = (state.updates % cfg.effective_policy_delay) == 0
     actor_due = periodic & (state.updates >= cfg.critic_warmup)
-    actor_params, actor_opt_state, target_actor, target_critic, a_loss = jax.lax.cond(
-        actor_due, actor_step, hold, None)
+    actor_params, actor_opt_state, a_loss = jax.lax.cond(actor_due, actor_step, hold, None)
+    target_actor, target_critic = jax.lax.cond(
+        periodic,
+        lambda: (polyak(state.target_actor_params, actor_params, cfg.tau),
+                 polyak(state.target_critic_params, critic_params, cfg.tau)),
+        lambda: (state.target_actor_params, state.target_critic_params))
     new_state = LearnerState(
         actor_params=actor_params,
         critic_params=critic_params,
