@@ -14,6 +14,9 @@ scene gets OMPL rows only) on the held-out set ``valid_target_set_keys(env, --se
   action at a time);
 - the direct move (``baselines.direct``: the tool-down IK pose commanded at once, no
   planning), judged as the policy is: how many episodes need planning at all;
+- with ``--shield MARGIN ...`` (m; 0 is no shield, the default), the policy and the direct
+  move behind the safety shield (``env.shield``) of each margin, its batch-1 latency per step
+  added to the action's;
 - the OMPL sweep for each planner and time limit: its executed paths re-checked per physics
   substep in C MuJoCo, and time per query = IK + planning + simplification;
 - env steps/s of the scene against the free-space task, timed in turn in this process
@@ -50,6 +53,7 @@ from benchmarks.provenance import TRAINING_PACKAGES, device_info, versions  # no
 from mjx_ur5.baselines.direct import NAME as DIRECT  # noqa: E402
 from mjx_ur5.baselines.direct import direct_actor  # noqa: E402
 from mjx_ur5.env import AutoResetVmap, default_reset_slots, make_env  # noqa: E402
+from mjx_ur5.env.shield import Shield  # noqa: E402
 from mjx_ur5.evaluation.evaluate import checkpoint_actor, evaluate  # noqa: E402
 from mjx_ur5.evaluation.policy import load_policy  # noqa: E402
 
@@ -98,14 +102,33 @@ def action_latency(act, params, obs_size: int, calls: int = 200) -> float:
     return (time.perf_counter() - t0) / calls
 
 
-def actor_row(env, act, params, seed: int, num_targets: int) -> dict[str, Any]:
+def shield_latency(shield: Shield, calls: int = 200) -> float:
+    """Seconds per step of ``shield``'s filter on one episode's state (jit'd, warmed up)."""
+    fn = jax.jit(shield.filter)
+    state = shield.reset(jax.random.PRNGKey(0))
+    action = jnp.zeros(shield.action_size, jnp.float32)
+    jax.block_until_ready(fn(state, action))
+    t0 = time.perf_counter()
+    for _ in range(calls):
+        out = fn(state, action)
+    jax.block_until_ready(out)
+    return (time.perf_counter() - t0) / calls
+
+
+def actor_row(env, act, params, seed: int, num_targets: int,
+              shield_margin: float = 0.0) -> dict[str, Any]:
     """The measures of deterministic actor ``act`` on the held-out set (``evaluate``, the
-    dense C MuJoCo re-check included); time per query = batch-1 latency x mean steps."""
-    result = evaluate(env, act, params, seed, num_targets)
+    dense C MuJoCo re-check included), behind a ``Shield`` of ``shield_margin`` if > 0; time
+    per query = batch-1 latency (the shield's included) x mean steps."""
+    shield = Shield(env, margin=shield_margin) if shield_margin > 0 else None
+    result = evaluate(shield or env, act, params, seed, num_targets)
     m = result.per_episode
     touched = (m["recheck_obstacle_contacts"] > 0) | (m["recheck_self_contacts"] > 0)
     per_action = action_latency(act, params, env.observation_size)
+    if shield is not None:
+        per_action += shield_latency(shield)
     return {
+        "shield_margin": shield_margin or None,
         "success_rate": float(m["success"].mean()),
         "pose_success_rate": float(m["pose_success"].mean()),
         "collision_rate": float(m["collision"].mean()),
@@ -121,25 +144,33 @@ def actor_row(env, act, params, seed: int, num_targets: int) -> dict[str, Any]:
     }
 
 
-def policy_row(run_dir: Path, scene: str, seed: int, num_targets: int) -> dict[str, Any]:
+def policy_row(run_dir: Path, scene: str, seed: int, num_targets: int,
+               shield_margin: float = 0.0) -> dict[str, Any] | None:
+    """The run's policy on the held-out set; None for a shielded row of a run whose action
+    mode the shield cannot filter."""
     policy = load_policy(run_dir)
     if Path(policy.config.env.scene).name != Path(scene).name:
         raise SystemExit(f"error: {run_dir} was trained on {policy.config.env.scene!r}, "
                          f"not {scene!r}")
     env = make_env(policy.config.env)
+    if shield_margin and env.cfg.action_mode != "absolute":
+        return None
     act, params = checkpoint_actor(policy)
     summary_path = run_dir / "summary.json"
     summary = json.loads(summary_path.read_text()) if summary_path.is_file() else {}
-    return {"method": policy.algo, "checkpoint": str(policy.path), "env_steps": policy.step,
-            **actor_row(env, act, params, seed, num_targets),
+    method = policy.algo + (" + shield" if shield_margin else "")
+    return {"method": method, "checkpoint": str(policy.path), "env_steps": policy.step,
+            **actor_row(env, act, params, seed, num_targets, shield_margin),
             "train_seconds": summary.get("wall_seconds")}
 
 
-def direct_row(scene: str, seed: int, num_targets: int) -> dict[str, Any]:
+def direct_row(scene: str, seed: int, num_targets: int,
+               shield_margin: float = 0.0) -> dict[str, Any]:
     """The no-planning baseline (``baselines.direct``) on the scene's default env."""
     env = make_env(scene=scene)
     act, params = direct_actor(env)
-    return {"method": DIRECT, **actor_row(env, act, params, seed, num_targets),
+    method = DIRECT + (" + shield" if shield_margin else "")
+    return {"method": method, **actor_row(env, act, params, seed, num_targets, shield_margin),
             "train_seconds": None}
 
 
@@ -179,7 +210,12 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--workers", type=int, default=0, help="OMPL processes (0: one per core)")
     p.add_argument("--sps-envs", type=int, default=256,
                    help="envs of the env steps/s comparison (0 skips it)")
+    p.add_argument("--shield", type=float, nargs="+", default=[0.0], metavar="MARGIN",
+                   help="judge the policy and the direct move behind the safety shield "
+                        "keeping each MARGIN m of clearance (0: without the shield)")
     args = p.parse_args(argv)
+    if any(m < 0 for m in args.shield):
+        p.error(f"--shield margins must be >= 0 (a clearance in m), got {args.shield}")
     pairs = []
     for item in args.scene:
         scene, _, run_dir = item.partition("=")
@@ -196,14 +232,22 @@ def main(argv: list[str] | None = None) -> int:
     document = {"benchmark": "obstacles", "device": device_info(),
                 "date": datetime.date.today().isoformat(),
                 "versions": versions(TRAINING_PACKAGES), "seed": args.seed, "scenes": []}
-    direct_rows: dict[str, dict[str, Any]] = {}   # one per scene, however many runs it has
+    margins = list(dict.fromkeys(args.shield))
+    direct_rows: dict[str, list[dict[str, Any]]] = {}  # one set per scene, however many runs
     for scene, run_dir in pairs:
         sps = rates.get(scene, {}).get("default")
-        rows = [] if run_dir is None else [policy_row(run_dir, scene, args.seed,
-                                                      args.num_targets)]
+        rows = []
+        for margin in margins if run_dir is not None else []:
+            row = policy_row(run_dir, scene, args.seed, args.num_targets, margin)
+            if row is None:
+                print(f"[obstacles] {run_dir}: the shield needs the 'absolute' action mode; "
+                      "no shielded row", flush=True)
+            else:
+                rows.append(row)
         if scene not in direct_rows:
-            direct_rows[scene] = direct_row(scene, args.seed, args.num_targets)
-        rows.append(direct_rows[scene])
+            direct_rows[scene] = [direct_row(scene, args.seed, args.num_targets, margin)
+                                  for margin in margins]
+        rows += direct_rows[scene]
         if args.planners:
             rows += ompl_rows(scene, args.seed, args.num_targets, args.planners,
                               args.time_limits, args.workers)
@@ -215,7 +259,7 @@ def main(argv: list[str] | None = None) -> int:
             "sps_ratio": sps / free if sps and free else None, "rows": rows})
         args.json.write_text(json.dumps(document, indent=1))   # after each scene
         for row in rows:
-            print(f"[obstacles] {scene:12} {row['method']:24} success "
+            print(f"[obstacles] {scene:12} {row['method']:35} success "
                   f"{100 * row['success_rate']:5.1f}% pose {100 * row['pose_success_rate']:5.1f}%"
                   f" collisions {100 * row['collision_rate']:4.1f}% | "
                   f"{1e3 * row['seconds_per_query']:.2f} ms/query", flush=True)

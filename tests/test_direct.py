@@ -45,18 +45,27 @@ def test_direct_move_needs_the_absolute_action_mode():
 
 
 def test_obstacles_benchmark_reports_the_direct_move(tmp_path):
-    """The benchmark without a run or OMPL: one direct-move row per scene, its rates
-    consistent (pose success within arrival, collisions and successes apart)."""
+    """The benchmark without a run or OMPL: a direct-move row per scene, its rates
+    consistent (pose success within arrival, collisions and successes apart), and with
+    ``--shield`` the same move behind the safety shield, which never collides."""
     out = tmp_path / "obstacles.json"
     assert obstacles_benchmark.main(["--json", str(out), "--scene", "pillar.xml",
-                                     "--num-targets", "8", "--planners", "--sps-envs", "0"]) == 0
+                                     "--num-targets", "8", "--planners", "--sps-envs", "0",
+                                     "--shield", "0", "0.01"]) == 0
     report = json.loads(out.read_text())
     (scene,) = report["scenes"]
-    (row,) = scene["rows"]
+    row, shielded = scene["rows"]
     assert row["method"] == NAME and row["train_seconds"] is None
-    assert 0.0 <= row["pose_success_rate"] <= row["success_rate"] <= 1.0
-    assert row["success_rate"] + row["collision_rate"] <= 1.0 + 1e-9
-    assert row["seconds_per_query"] > 0
+    assert row["shield_margin"] is None
+    for r in (row, shielded):
+        assert 0.0 <= r["pose_success_rate"] <= r["success_rate"] <= 1.0
+        assert r["success_rate"] + r["collision_rate"] <= 1.0 + 1e-9
+        assert r["seconds_per_query"] > 0
+    assert shielded["method"] == NAME + " + shield" and shielded["shield_margin"] == 0.01
+    assert shielded["collision_rate"] == 0.0 and shielded["recheck_contact_rate"] == 0.0
+    with pytest.raises(SystemExit):
+        obstacles_benchmark.main(["--json", str(out), "--scene", "pillar.xml",
+                                  "--shield", "-1"])
 
 
 def test_residual_mode_offsets_the_ik_pose():

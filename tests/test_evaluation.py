@@ -325,6 +325,7 @@ def test_bad_flags_and_comparison_files_are_refused(trained_run, episodes, tmp_p
     _fails(capsys, [*run, *n, "--extra-eval", _ompl_file(tmp_path, episodes)],
            "pass OMPL sweeps with --compare")
     _fails(capsys, [*run, *n, "--compare", tmp_path / "absent.json"], "cannot read --compare")
+    _fails(capsys, [*run, *n, "--shield", 0.01], "the shield checks obstacles")
 
 
 def test_render_without_opengl_fails_before_the_rollout(trained_run, tmp_path, capsys,

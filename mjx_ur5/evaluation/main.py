@@ -2,10 +2,12 @@
 
     python eval.py --checkpoint RUN_DIR_OR_STEP_DIR [--num-targets 1000] [--seed 0]
         [--trials 10 20 40] [--json PATH] [--render DIR] [--compare OMPL_JSON ...]
-        [--extra-eval OTHER_EVAL_JSON ...]
+        [--extra-eval OTHER_EVAL_JSON ...] [--shield MARGIN]
 
 The environment is the one the checkpoint was trained in, rebuilt from its saved
-configuration; no flag changes it. Bad input exits with status 2 and one line on stderr.
+configuration; no flag changes it (``--shield`` puts a safety layer between the policy and
+the servos, ``env.shield``, and leaves the env itself as it was). Bad input exits with
+status 2 and one line on stderr.
 """
 
 from __future__ import annotations
@@ -25,6 +27,7 @@ from mjx_ur5._xla import (
 )
 from mjx_ur5.checkpoints import CheckpointError
 from mjx_ur5.env.reach import make_env
+from mjx_ur5.env.shield import Shield
 from mjx_ur5.evaluation import render as rendering
 from mjx_ur5.evaluation.evaluate import checkpoint_actor, evaluate
 from mjx_ur5.evaluation.policy import load_policy
@@ -73,6 +76,10 @@ def build_parser() -> argparse.ArgumentParser:
                    metavar="EVAL_JSON",
                    help="another eval.py --json report on the same set, e.g. DDPG beside "
                         "TD3, added to the comparison (repeatable)")
+    p.add_argument("--shield", type=float, default=None, metavar="MARGIN",
+                   help="obstacle scenes: run the policy behind the safety shield, which "
+                        "lets a servo step through only if its motion keeps MARGIN m of "
+                        "clearance (env/shield.py)")
     add_compile_cache_flag(p)
     add_verbose_flag(p)
     return p
@@ -122,6 +129,12 @@ def _run(args: argparse.Namespace, log: Callable[[str], None]) -> int:
         rendering.check_gl()  # fail before the rollout, not after it
 
     env = make_env(env_cfg)
+    if args.shield is not None:
+        try:
+            env = Shield(env, margin=args.shield)
+        except ValueError as err:
+            raise ReportError(f"--shield {args.shield:g}: {err}") from None
+        log(f"behind the safety shield, keeping {args.shield:g} m of clearance")
     act, params = checkpoint_actor(policy)
     evaluation = evaluate(env, act, params, args.seed, args.num_targets, log=log)
     report = build_report(
@@ -129,6 +142,7 @@ def _run(args: argparse.Namespace, log: Callable[[str], None]) -> int:
         source={"checkpoint": str(policy.path), "run_dir": str(policy.run_dir),
                 "step": policy.step},
         config=policy.config.to_json(), backend=jax.default_backend())
+    report["shield_margin"] = args.shield
     if args.json is not None:
         args.json.write_text(dumps_report(report))
     log("")

@@ -1,0 +1,89 @@
+"""A safety shield between a policy and the servos of an obstacle scene.
+
+A learned policy in an obstacle scene still collides now and then; a deployed arm has a
+collision checker anyway (the planner baseline uses one). ``Shield`` puts that checker in
+front of the servos. On every control step it takes the servo target the policy's action
+would set and checks the joint-space segment from the arm's present pose to that target, and
+``overshoot`` beyond it, against the scene's boxes and the table with the env's own capsule
+distances (the servos lag their targets by up to a few tenths of a radian at top speed, so
+the arm is still on its way along that segment when later targets are set). The target goes
+through only if the whole segment keeps ``margin`` of clearance. Otherwise the shield tries
+the same step on fewer joints (every subset of the actuated joints) and takes the clear
+subset that keeps most of the step; if none is clear, it holds the last target, which the
+previous step checked.
+
+It changes only the action; the env, its reward and its collision check stay as they are, so
+an episode the shield cannot keep clear still ends as a collision, and ``evaluate`` with the
+dense C MuJoCo re-check judges shielded paths exactly as unshielded ones. The shield reads
+the env's state (the servo targets and the episode's boxes), so it wraps the env rather than
+the policy: ``evaluate(Shield(env), act, params, ...)``.
+"""
+
+from __future__ import annotations
+
+import itertools
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from brax.envs.base import State, Wrapper
+
+from mjx_ur5.env.reach import UR5Reach
+
+MARGIN = 0.01  # m: clearance the shield keeps along each step's segment
+OVERSHOOT = 0.02  # rad: how far past the target the segment runs (largest joint)
+SAMPLES = 8  # poses checked from the present pose to the target, both included
+
+
+class Shield(Wrapper):
+    """``env`` with each step's action filtered to one whose servo motion stays clear."""
+
+    def __init__(self, env: UR5Reach, margin: float = MARGIN, overshoot: float = OVERSHOOT,
+                 samples: int = SAMPLES):
+        super().__init__(env)
+        if not getattr(env, "has_obstacles", False):
+            raise ValueError("the shield checks obstacles: the env's scene has none "
+                             f"({env.cfg.scene!r})")
+        if env.cfg.action_mode != "absolute":
+            raise ValueError("the shield filters servo targets in the 'absolute' action mode, "
+                             f"not {env.cfg.action_mode!r}")
+        if not margin > 0 or not overshoot >= 0 or samples < 2:
+            raise ValueError(f"need margin > 0, overshoot >= 0 and samples >= 2, got "
+                             f"{margin}, {overshoot}, {samples}")
+        self.margin, self.overshoot, self.samples = margin, overshoot, samples
+        n = env.action_size
+        # Joint subsets; the last row (no joint moves) is the hold.
+        masks = sorted(itertools.product((1.0, 0.0), repeat=n), key=lambda m: -sum(m))
+        self._masks = jnp.asarray(np.array(masks, np.float32))
+        self._fractions = jnp.linspace(0.0, 1.0, samples)
+
+    def step(self, state: State, action: jax.Array) -> State:
+        return self.env.step(state, self.filter(state, action))
+
+    def filter(self, state: State, action: jax.Array) -> jax.Array:
+        """The action the shield lets through for ``action`` (n,) in ``state``."""
+        env = self.env
+        data = state.pipeline_state
+        q = env.joint_angles(data)
+        target = state.info["joint_target"]
+        goal = env._low + (jnp.clip(action, -1.0, 1.0) + 1.0) * 0.5 * (env._high - env._low)
+        step = jnp.clip(goal - target, -env._max_step, env._max_step)
+        # (M, n) candidate targets; all lie in the allowable box, as target and goal do.
+        candidates = target + self._masks * step
+        # (M, S + 1, n) poses from the present angles to each candidate, and one past it.
+        ahead = candidates - q
+        reach = jnp.maximum(jnp.abs(ahead).max(axis=-1, keepdims=True), self.overshoot)
+        past = candidates + self.overshoot * ahead / reach
+        poses = jnp.concatenate([q + self._fractions[:, None] * ahead[:, None],
+                                 past[:, None]], axis=1)
+        full = jnp.broadcast_to(data.qpos, (*poses.shape[:2], data.qpos.shape[0]))
+        full = full.at[..., env._q_index].set(poses)
+        boxes = state.info["obstacles"]
+        clear = jax.vmap(jax.vmap(lambda p: env._clearance(p, boxes)))(full)
+        ok = (clear >= self.margin).all(axis=1).at[-1].set(True)
+        # The clear candidate that keeps most of the step (the hold keeps none of it).
+        kept = jnp.where(ok, self._masks @ jnp.square(step), -1.0)
+        chosen = candidates[jnp.argmax(kept)]
+        # The absolute action whose goal is the chosen target: within one rate-limited step
+        # of the last target, the env sets exactly it.
+        return 2.0 * (chosen - env._low) / (env._high - env._low) - 1.0

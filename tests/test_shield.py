@@ -1,0 +1,146 @@
+"""The safety shield: clear steps pass unchanged, blocked ones are cut, and the direct move's
+collisions go, judged by the env and by C MuJoCo's dense re-check."""
+
+from __future__ import annotations
+
+import jax
+import numpy as np
+import pytest
+
+from mjx_ur5.baselines.direct import direct_actor
+from mjx_ur5.env import make_env
+from mjx_ur5.env.shield import Shield
+from mjx_ur5.evaluation.evaluate import evaluate
+
+EPISODES = 64
+
+
+@pytest.fixture(scope="module")
+def pillar():
+    return make_env(scene="pillar.xml")
+
+
+@pytest.fixture(scope="module")
+def vstep(pillar):
+    """The pillar env's step over a batch, compiled once for the module."""
+    return jax.jit(jax.vmap(pillar.step))
+
+
+@pytest.fixture(scope="module")
+def direct_runs(pillar):
+    """The direct move on the same pillar episodes, without and with the shield."""
+    act, params = direct_actor(pillar)
+    plain = evaluate(pillar, act, params, seed=0, num_targets=EPISODES)
+    shielded = evaluate(Shield(pillar, margin=0.01), act, params, seed=0,
+                        num_targets=EPISODES)
+    return plain, shielded
+
+
+def _states_and_actions(env, count=32, seed=5):
+    """Episode states moved to random poses in the allowable box, each with a servo target
+    up to 0.2 rad ahead (the servos' lag at speed), and random actions: many of them start
+    near the pillar or the table."""
+    k_reset, k_q, k_lag, k_act = jax.random.split(jax.random.PRNGKey(seed), 4)
+    states = jax.vmap(env.reset)(jax.random.split(k_reset, count))
+    low, high = np.asarray(env.cfg.allowable_low), np.asarray(env.cfg.allowable_high)
+    n = env.action_size
+    q = jax.random.uniform(k_q, (count, n), minval=low, maxval=high)
+    lag = jax.random.uniform(k_lag, (count, n), minval=-0.2, maxval=0.2)
+    target = np.clip(q + lag, low, high)
+    data = states.pipeline_state
+    states = states.replace(
+        pipeline_state=data.replace(qpos=data.qpos.at[:, env._q_index].set(q)),
+        info=dict(states.info, joint_target=jax.numpy.asarray(target, jax.numpy.float32)))
+    actions = jax.random.uniform(k_act, (count, n), minval=-1.0, maxval=1.0)
+    return states, actions
+
+
+def _segment_clearance(env, state, target, samples, overshoot):
+    """Least clearance, by the env's own capsule distances, over ``samples`` poses from the
+    present angles q to ``target`` and one ``overshoot`` rad past it (largest joint)."""
+    q = np.asarray(env.joint_angles(state.pipeline_state))
+    ahead = target - q
+    past = target + overshoot * ahead / max(np.abs(ahead).max(), overshoot)
+    poses = np.stack([q + f * ahead for f in np.linspace(0.0, 1.0, samples)] + [past])
+    qpos = np.repeat(np.asarray(state.pipeline_state.qpos)[None], len(poses), axis=0)
+    qpos[:, np.asarray(env._q_index)] = poses
+    return float(np.min(_clearances(env)(qpos, state.info["obstacles"])))
+
+
+_CLEARANCES = {}
+
+
+def _clearances(env):
+    """The env's clearance of each of a batch of poses, jit'd once per env."""
+    if id(env) not in _CLEARANCES:
+        _CLEARANCES[id(env)] = jax.jit(jax.vmap(env._clearance, in_axes=(0, None)))
+    return _CLEARANCES[id(env)]
+
+
+def test_clear_steps_pass_and_blocked_steps_are_cut(pillar, vstep):
+    """For random actions from random poses: where the step's whole segment (checked here
+    at 57 poses, a superset of the shield's 8, and as far past the target) keeps the margin,
+    the shield sets the very target the action would; otherwise the target it sets keeps the
+    margin at the shield's poses, or it is the last target (the hold)."""
+    margin, overshoot = 0.03, 0.02
+    shield = Shield(pillar, margin=margin, overshoot=overshoot, samples=8)
+    states, actions = _states_and_actions(pillar)
+    wanted = np.asarray(vstep(states, actions).info["joint_target"])
+    got = np.asarray(vstep(states, jax.jit(jax.vmap(shield.filter))(states, actions))
+                     .info["joint_target"])
+    last = np.asarray(states.info["joint_target"])
+    passed = cut = held = 0
+    for i in range(actions.shape[0]):
+        state = jax.tree.map(lambda x, i=i: x[i], states)
+        if _segment_clearance(pillar, state, wanted[i], 57, overshoot) >= margin + 1e-4:
+            np.testing.assert_allclose(got[i], wanted[i], atol=1e-5)
+            passed += 1
+        elif np.allclose(got[i], last[i], atol=1e-5):
+            held += 1
+        else:
+            # a step on fewer joints: the shield's own poses keep the margin
+            assert not np.allclose(got[i], wanted[i], atol=1e-5)
+            assert _segment_clearance(pillar, state, got[i], 8, overshoot) >= margin - 1e-5
+            cut += 1
+    assert passed >= 4 and cut + held >= 4, (passed, cut, held)
+
+
+def test_nothing_clear_means_hold(pillar, vstep):
+    """With a margin no pose can keep, every action becomes the last target."""
+    shield = Shield(pillar, margin=5.0)
+    states, actions = _states_and_actions(pillar)
+    after = vstep(states, jax.jit(jax.vmap(shield.filter))(states, actions))
+    np.testing.assert_allclose(np.asarray(after.info["joint_target"]),
+                               np.asarray(states.info["joint_target"]), atol=1e-5)
+
+
+def test_shield_removes_the_direct_moves_collisions(direct_runs):
+    """The direct move runs into the pillar on some episodes; shielded, no episode collides
+    in the env and no executed path touches an obstacle in C MuJoCo's dense re-check."""
+    plain, shielded = (r.per_episode for r in direct_runs)
+    assert plain["collision"].sum() >= 3
+    assert (plain["recheck_obstacle_contacts"] > 0).sum() >= 1
+    assert shielded["collision"].sum() == 0
+    assert (shielded["recheck_obstacle_contacts"] > 0).sum() == 0
+    assert (shielded["recheck_self_contacts"] > 0).sum() == 0
+
+
+def test_shield_leaves_far_episodes_alone(direct_runs):
+    """Episodes that never come near an obstacle run exactly as without the shield."""
+    plain, shielded = direct_runs
+    far = plain.per_episode["min_clearance"] >= 0.03
+    assert far.sum() >= EPISODES // 2
+    np.testing.assert_allclose(shielded.trajectory.joint_angles[:, far],
+                               plain.trajectory.joint_angles[:, far], atol=1e-4)
+    np.testing.assert_array_equal(shielded.per_episode["pose_success"][far],
+                                  plain.per_episode["pose_success"][far])
+
+
+def test_shield_needs_obstacles_and_absolute_actions(pillar):
+    with pytest.raises(ValueError, match="obstacles"):
+        Shield(make_env())
+    with pytest.raises(ValueError, match="absolute"):
+        Shield(make_env(scene="pillar.xml", action_mode="delta"))
+    with pytest.raises(ValueError, match="margin"):
+        Shield(pillar, margin=0.0)
+
