@@ -153,15 +153,27 @@ def policy_row(run_dir: Path, scene: str, seed: int, num_targets: int,
         raise SystemExit(f"error: {run_dir} was trained on {policy.config.env.scene!r}, "
                          f"not {scene!r}")
     env = make_env(policy.config.env)
+    trained_margin = policy.config.env.shield_margin   # trained (and so judged) shielded
     if shield_margin and env.cfg.action_mode != "absolute":
         return None
     act, params = checkpoint_actor(policy)
     summary_path = run_dir / "summary.json"
     summary = json.loads(summary_path.read_text()) if summary_path.is_file() else {}
-    method = policy.algo + (" + shield" if shield_margin else "")
-    return {"method": method, "checkpoint": str(policy.path), "env_steps": policy.step,
-            **actor_row(env, act, params, seed, num_targets, shield_margin),
-            "train_seconds": summary.get("wall_seconds")}
+    method = policy.algo + (" + shield" if shield_margin or trained_margin else "")
+    row = {"method": method, "checkpoint": str(policy.path), "env_steps": policy.step,
+           **actor_row(env, act, params, seed, num_targets, shield_margin),
+           "train_seconds": summary.get("wall_seconds")}
+    if trained_margin:
+        row["shield_margin"] = trained_margin
+    return row
+
+
+def _trained_shield(run_dir: Path) -> float:
+    """The shield margin a run trained behind (its saved env config), 0 if none."""
+    path = run_dir / "config.json"
+    if not path.is_file():
+        return 0.0   # load_policy says what is missing
+    return float(json.loads(path.read_text())["env"].get("shield_margin", 0.0))
 
 
 def direct_row(scene: str, seed: int, num_targets: int,
@@ -237,7 +249,9 @@ def main(argv: list[str] | None = None) -> int:
     for scene, run_dir in pairs:
         sps = rates.get(scene, {}).get("default")
         rows = []
-        for margin in margins if run_dir is not None else []:
+        # A run trained behind the shield keeps it in its env config: judged once, so.
+        run_margins = [0.0] if run_dir is not None and _trained_shield(run_dir) else margins
+        for margin in run_margins if run_dir is not None else []:
             row = policy_row(run_dir, scene, args.seed, args.num_targets, margin)
             if row is None:
                 print(f"[obstacles] {run_dir}: the shield needs the 'absolute' action mode; "

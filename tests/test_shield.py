@@ -144,3 +144,15 @@ def test_shield_needs_obstacles_and_absolute_actions(pillar):
     with pytest.raises(ValueError, match="margin"):
         Shield(pillar, margin=0.0)
 
+
+
+def test_env_config_puts_the_shield_in_front(pillar):
+    """``shield_margin`` > 0 makes ``make_env`` (and so training and evaluation) shielded."""
+    env = make_env(scene="pillar.xml", shield_margin=0.02)
+    assert isinstance(env, Shield) and env.margin == 0.02
+    assert env.observation_size == pillar.observation_size and env.has_obstacles
+    assert not isinstance(make_env(scene="pillar.xml"), Shield)
+    with pytest.raises(ValueError, match="obstacles"):
+        make_env(shield_margin=0.01)
+    with pytest.raises(ValueError, match="shield_margin"):
+        make_env(scene="pillar.xml", shield_margin=-0.01)

@@ -111,6 +111,10 @@ class EnvConfig:
     clearance_cap: float = 0.3
     """Upper cap of the observed clearances, m: farther than this, a box is out of reach
     within a few control steps and its exact distance does not matter."""
+    shield_margin: float = 0.0
+    """Put the safety shield (``env/shield.py``) between the actions and the servos, in
+    training and evaluation alike: a servo step goes through only if its motion keeps this
+    clearance, m (0: no shield). Absolute actions only."""
     obstacle_radius: tuple[float, float] = (0.3, 0.65)
     """Randomised scenes: range of a box's horizontal distance from the base axis."""
     obstacle_half_width: tuple[float, float] = (0.03, 0.08)
@@ -161,7 +165,7 @@ def validate(cfg: EnvConfig) -> None:
             raise ValueError(f"{field} must be > 0, got {getattr(cfg, field)}")
     non_negative = ("start_noise", "arrive_reward", "orientation_reward", "orientation_penalty",
                     "smoothness_penalty", "min_start_distance", "collision_margin",
-                    "collision_penalty", "clearance_penalty")
+                    "collision_penalty", "clearance_penalty", "shield_margin")
     for field in non_negative:
         if getattr(cfg, field) < 0:
             raise ValueError(f"{field} must be >= 0, got {getattr(cfg, field)}")

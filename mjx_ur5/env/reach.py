@@ -481,7 +481,8 @@ def observation_size(cfg: EnvConfig) -> int:
 
 
 def make_env(cfg: EnvConfig | None = None, **overrides) -> UR5Reach:
-    """The reach environment with ``EnvConfig`` defaults, or ``cfg``, updated by ``overrides``.
+    """The reach environment with ``EnvConfig`` defaults, or ``cfg``, updated by ``overrides``
+    (behind the safety shield where ``shield_margin`` > 0).
 
     Unknown override names raise ValueError listing the valid ones.
     """
@@ -492,4 +493,8 @@ def make_env(cfg: EnvConfig | None = None, **overrides) -> UR5Reach:
         if unknown:
             raise ValueError(f"unknown env setting(s) {unknown}; valid: {sorted(valid)}")
         cfg = cfg.replace(**overrides)
-    return UR5Reach(cfg)
+    env = UR5Reach(cfg)
+    if cfg.shield_margin > 0:
+        from mjx_ur5.env.shield import Shield  # shield.py builds on this module
+        return Shield(env, margin=cfg.shield_margin)
+    return env

@@ -68,22 +68,33 @@ class Shield(Wrapper):
         target = state.info["joint_target"]
         goal = env._low + (jnp.clip(action, -1.0, 1.0) + 1.0) * 0.5 * (env._high - env._low)
         step = jnp.clip(goal - target, -env._max_step, env._max_step)
-        # (M, n) candidate targets; all lie in the allowable box, as target and goal do.
+        # (M, n) candidate targets, the whole step first; all lie in the allowable box, as
+        # target and goal do.
         candidates = target + self._masks * step
-        # (M, S + 1, n) poses from the present angles to each candidate, and one past it.
-        ahead = candidates - q
-        reach = jnp.maximum(jnp.abs(ahead).max(axis=-1, keepdims=True), self.overshoot)
-        past = candidates + self.overshoot * ahead / reach
-        poses = jnp.concatenate([q + self._fractions[:, None] * ahead[:, None],
-                                 past[:, None]], axis=1)
-        full = jnp.broadcast_to(data.qpos, (*poses.shape[:2], data.qpos.shape[0]))
-        full = full.at[..., env._q_index].set(poses)
-        boxes = state.info["obstacles"]
-        clear = jax.vmap(jax.vmap(lambda p: env._clearance(p, boxes)))(full)
-        ok = (clear >= self.margin).all(axis=1).at[-1].set(True)
-        # The clear candidate that keeps most of the step (the hold keeps none of it).
-        kept = jnp.where(ok, self._masks @ jnp.square(step), -1.0)
-        chosen = candidates[jnp.argmax(kept)]
+
+        def clear(cands):
+            """(C,) whether each of ``cands`` (C, n) keeps the margin: poses from the present
+            angles to it, and one past it."""
+            ahead = cands - q
+            reach = jnp.maximum(jnp.abs(ahead).max(axis=-1, keepdims=True), self.overshoot)
+            past = cands + self.overshoot * ahead / reach
+            poses = jnp.concatenate([q + self._fractions[:, None] * ahead[:, None],
+                                     past[:, None]], axis=1)
+            full = jnp.broadcast_to(data.qpos, (*poses.shape[:2], data.qpos.shape[0]))
+            full = full.at[..., env._q_index].set(poses)
+            boxes = state.info["obstacles"]
+            dist = jax.vmap(jax.vmap(lambda p: env._clearance(p, boxes)))(full)
+            return (dist >= self.margin).all(axis=1)
+
+        def fallback():
+            ok = clear(candidates).at[-1].set(True)
+            # The clear candidate that keeps most of the step (the hold keeps none of it).
+            kept = jnp.where(ok, self._masks @ jnp.square(step), -1.0)
+            return candidates[jnp.argmax(kept)]
+
+        # One check when the whole step is clear, as it mostly is (a policy on one arm calls
+        # this with no batch, where the branch is real); batched, both sides run.
+        chosen = jax.lax.cond(clear(candidates[:1])[0], lambda: candidates[0], fallback)
         # The absolute action whose goal is the chosen target: within one rate-limited step
         # of the last target, the env sets exactly it.
         return 2.0 * (chosen - env._low) / (env._high - env._low) - 1.0
