@@ -495,6 +495,6 @@ def make_env(cfg: EnvConfig | None = None, **overrides) -> UR5Reach:
         cfg = cfg.replace(**overrides)
     env = UR5Reach(cfg)
     if cfg.shield_margin > 0:
-        from mjx_ur5.env.shield import Shield  # shield.py builds on this module
+        from mjx_ur5.env.shield import Shield  # imported here: it wraps what this builds
         return Shield(env, margin=cfg.shield_margin)
     return env

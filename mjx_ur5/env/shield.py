@@ -26,9 +26,7 @@ import itertools
 import jax
 import jax.numpy as jnp
 import numpy as np
-from brax.envs.base import State, Wrapper
-
-from mjx_ur5.env.reach import UR5Reach
+from brax.envs.base import Env, State, Wrapper
 
 MARGIN = 0.01  # m: clearance the shield keeps along each step's segment
 OVERSHOOT = 0.02  # rad: how far past the target the segment runs (largest joint)
@@ -36,9 +34,10 @@ SAMPLES = 8  # poses checked from the present pose to the target, both included
 
 
 class Shield(Wrapper):
-    """``env`` with each step's action filtered to one whose servo motion stays clear."""
+    """``env`` (a ``UR5Reach``) with each step's action filtered to one whose servo motion
+    stays clear."""
 
-    def __init__(self, env: UR5Reach, margin: float = MARGIN, overshoot: float = OVERSHOOT,
+    def __init__(self, env: Env, margin: float = MARGIN, overshoot: float = OVERSHOOT,
                  samples: int = SAMPLES):
         super().__init__(env)
         if not getattr(env, "has_obstacles", False):
