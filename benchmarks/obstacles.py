@@ -90,29 +90,26 @@ def env_rates(scenes: list[str], num_envs: int, chunk: int = 20,
     return rates
 
 
-def action_latency(act, params, obs_size: int, calls: int = 200) -> float:
-    """Seconds per action of ``act`` on one observation (jit'd, after a warm-up call)."""
-    fn = jax.jit(act)
-    obs = jnp.zeros((1, obs_size), jnp.float32)
-    jax.block_until_ready(fn(params, obs))
+def _seconds_per_call(fn, *args, calls: int = 200) -> float:
+    """Seconds per call of ``jax.jit(fn)(*args)``, after a warm-up call that compiles it."""
+    fn = jax.jit(fn)
+    jax.block_until_ready(fn(*args))
     t0 = time.perf_counter()
     for _ in range(calls):
-        out = fn(params, obs)
+        out = fn(*args)
     jax.block_until_ready(out)
     return (time.perf_counter() - t0) / calls
+
+
+def action_latency(act, params, obs_size: int, calls: int = 200) -> float:
+    """Seconds per action of ``act`` on one observation (jit'd, after a warm-up call)."""
+    return _seconds_per_call(act, params, jnp.zeros((1, obs_size), jnp.float32), calls=calls)
 
 
 def shield_latency(shield: Shield, calls: int = 200) -> float:
     """Seconds per step of ``shield``'s filter on one episode's state (jit'd, warmed up)."""
-    fn = jax.jit(shield.filter)
-    state = shield.reset(jax.random.PRNGKey(0))
-    action = jnp.zeros(shield.action_size, jnp.float32)
-    jax.block_until_ready(fn(state, action))
-    t0 = time.perf_counter()
-    for _ in range(calls):
-        out = fn(state, action)
-    jax.block_until_ready(out)
-    return (time.perf_counter() - t0) / calls
+    return _seconds_per_call(shield.filter, shield.reset(jax.random.PRNGKey(0)),
+                             jnp.zeros(shield.action_size, jnp.float32), calls=calls)
 
 
 def actor_row(env, act, params, seed: int, num_targets: int,
