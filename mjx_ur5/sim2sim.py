@@ -91,8 +91,7 @@ def hold_action(cfg, joint_target: np.ndarray) -> np.ndarray:
     """The action that keeps the servo targets at ``joint_target``."""
     if cfg.action_mode == "delta":
         return np.zeros_like(joint_target, dtype=np.float32)
-    low, high = np.asarray(cfg.allowable_low), np.asarray(cfg.allowable_high)
-    return (2.0 * (joint_target - low) / (high - low) - 1.0).astype(np.float32)
+    return cfg.absolute_action(np.asarray(joint_target, np.float64)).astype(np.float32)
 
 
 def run_episodes(env: gymnasium.Env, policy: Callable[[np.ndarray], np.ndarray],

@@ -323,6 +323,24 @@ def test_absolute_actions_map_onto_the_allowable_ranges(constant_rollout, env):
     np.testing.assert_allclose(constant_rollout.steps["qpos"][t, :, :4], goal, atol=2e-3)
 
 
+def test_the_config_maps_absolute_actions_both_ways():
+    """``EnvConfig.absolute_goal`` sends -1, 0, +1 to the range's ends and middle, and
+    ``absolute_action`` inverts it (the tests' own reference map), in numpy float64 and in JAX
+    float32 alike, keeping each input's dtype."""
+    cfg = EnvConfig()
+    low, high = np.asarray(cfg.allowable_low), np.asarray(cfg.allowable_high)
+    np.testing.assert_allclose(cfg.absolute_goal(-np.ones(4)), low)
+    np.testing.assert_allclose(cfg.absolute_goal(np.ones(4)), high)
+    np.testing.assert_allclose(cfg.absolute_goal(np.zeros(4)), (low + high) / 2)
+    q = np.random.default_rng(0).uniform(low, high, (32, 4))
+    np.testing.assert_allclose(cfg.absolute_action(q), absolute_action(cfg, q), atol=1e-12)
+    np.testing.assert_allclose(cfg.absolute_goal(cfg.absolute_action(q)), q, atol=1e-12)
+    q32 = jnp.asarray(q, jnp.float32)
+    back = jax.jit(lambda x: cfg.absolute_goal(cfg.absolute_action(x)))(q32)
+    assert back.dtype == jnp.float32 and cfg.absolute_action(q).dtype == np.float64
+    np.testing.assert_allclose(np.asarray(back), q, atol=1e-5)
+
+
 def test_joint_targets_follow_the_action_rate_limited(random_rollout):
     """Per step the servo target moves by at most max_joint_speed * control_dt, towards the
     mapped goal ('absolute') or by the scaled action ('delta')."""

@@ -47,7 +47,7 @@ def test_resets_are_the_mjx_envs_held_out_episodes():
     for i, key in enumerate(keys):
         state = reset(key)
         q, target = episode_from_key(env.cfg, key)
-        np.testing.assert_array_equal(q, state.pipeline_state.qpos[mjx_env._q_index])
+        np.testing.assert_array_equal(q, state.pipeline_state.qpos[mjx_env.actuated_qpos_index])
         np.testing.assert_array_equal(target, state.pipeline_state.mocap_pos[0])
         for options in ({"key": key}, {"episode": i, "target_set_seed": 0}):
             obs, _ = env.reset(options=options)

@@ -49,7 +49,7 @@ def _states_and_actions(env, count=32, seed=5):
     target = np.clip(q + lag, low, high)
     data = states.pipeline_state
     states = states.replace(
-        pipeline_state=data.replace(qpos=data.qpos.at[:, env._q_index].set(q)),
+        pipeline_state=data.replace(qpos=data.qpos.at[:, env.actuated_qpos_index].set(q)),
         info=dict(states.info, joint_target=jax.numpy.asarray(target, jax.numpy.float32)))
     actions = jax.random.uniform(k_act, (count, n), minval=-1.0, maxval=1.0)
     return states, actions
@@ -63,7 +63,7 @@ def _segment_clearance(env, state, target, samples, overshoot):
     past = target + overshoot * ahead / max(np.abs(ahead).max(), overshoot)
     poses = np.stack([q + f * ahead for f in np.linspace(0.0, 1.0, samples)] + [past])
     qpos = np.repeat(np.asarray(state.pipeline_state.qpos)[None], len(poses), axis=0)
-    qpos[:, np.asarray(env._q_index)] = poses
+    qpos[:, np.asarray(env.actuated_qpos_index)] = poses
     return float(np.min(_clearances(env)(qpos, state.info["obstacles"])))
 
 
@@ -73,7 +73,7 @@ _CLEARANCES = {}
 def _clearances(env):
     """The env's clearance of each of a batch of poses, jit'd once per env."""
     if id(env) not in _CLEARANCES:
-        _CLEARANCES[id(env)] = jax.jit(jax.vmap(env._clearance, in_axes=(0, None)))
+        _CLEARANCES[id(env)] = jax.jit(jax.vmap(env.clearance, in_axes=(0, None)))
     return _CLEARANCES[id(env)]
 
 
@@ -145,11 +145,11 @@ def test_shield_needs_obstacles_and_absolute_actions(pillar):
         Shield(pillar, margin=0.0)
 
 
-
 def test_env_config_puts_the_shield_in_front(pillar):
     """``shield_margin`` > 0 makes ``make_env`` (and so training and evaluation) shielded."""
     env = make_env(scene="pillar.xml", shield_margin=0.02)
     assert isinstance(env, Shield) and env.margin == 0.02
+    assert not isinstance(env.env, Shield)  # eval.py --shield replaces the margin, one layer
     assert env.observation_size == pillar.observation_size and env.has_obstacles
     assert not isinstance(make_env(scene="pillar.xml"), Shield)
     with pytest.raises(ValueError, match="obstacles"):

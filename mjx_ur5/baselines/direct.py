@@ -12,7 +12,6 @@ at all: on its misses a straight servo move would run into an obstacle or the ta
 from __future__ import annotations
 
 import jax
-import jax.numpy as jnp
 
 from mjx_ur5.env.config import EnvConfig
 from mjx_ur5.env.reach import OBS_SLICES, UR5Reach
@@ -31,15 +30,13 @@ def direct_actor(env: UR5Reach):
     if tuple(cfg.actuated_joints) != EnvConfig().actuated_joints:
         raise ValueError("the direct move's IK drives the default four actuated joints "
                          f"{EnvConfig().actuated_joints}, not {tuple(cfg.actuated_joints)}")
-    low = jnp.asarray(cfg.allowable_low, jnp.float32)
-    high = jnp.asarray(cfg.allowable_high, jnp.float32)
     joints = len(cfg.actuated_joints)
 
     def act(params, obs):
         del params
         goal = obs[..., OBS_SLICES["elbow_position"]] + obs[..., OBS_SLICES["elbow_to_goal"]]
         q, _ = jax.vmap(env.tool_down_goal)(goal.reshape(-1, 3))
-        action = 2.0 * (q[:, :joints] - low) / (high - low) - 1.0
+        action = cfg.absolute_action(q[:, :joints])
         return action.reshape(*obs.shape[:-1], joints)
 
     return act, {}

@@ -6,6 +6,8 @@ import dataclasses
 import math
 from pathlib import Path
 
+import numpy as np
+
 SCENE_DIR = Path(__file__).resolve().parents[2] / "scenes"
 ARM_JOINTS = ("shoulder_pan", "shoulder_lift", "elbow", "wrist_1", "wrist_2", "wrist_3")
 ACTION_MODES = ("absolute", "delta", "residual")
@@ -128,6 +130,24 @@ class EnvConfig:
     def replace(self, **overrides) -> EnvConfig:
         """A copy with ``overrides`` applied (validated)."""
         return dataclasses.replace(self, **overrides)
+
+    # The 'absolute' action mode maps [-1, 1] linearly onto each joint's allowable range. Both
+    # directions work on numpy and JAX arrays and keep the input's dtype, so the MJX env, the
+    # C MuJoCo env, the shield and the baselines all compute the same numbers.
+    def absolute_goal(self, action):
+        """The joint angles (..., n) that an 'absolute' action (..., n) in [-1, 1] asks for."""
+        low, high = self._bounds(action)
+        return low + (action + 1.0) * 0.5 * (high - low)
+
+    def absolute_action(self, angles):
+        """The 'absolute' action (..., n) whose goal is ``angles`` (..., n): the inverse of
+        ``absolute_goal``."""
+        low, high = self._bounds(angles)
+        return 2.0 * (angles - low) / (high - low) - 1.0
+
+    def _bounds(self, like):
+        dtype = getattr(like, "dtype", np.float64)
+        return (np.asarray(self.allowable_low, dtype), np.asarray(self.allowable_high, dtype))
 
 
 def validate(cfg: EnvConfig) -> None:

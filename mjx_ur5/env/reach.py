@@ -107,7 +107,8 @@ class UR5Reach(Env):
             return ids[0]
 
         self.arm_qpos_index = np.array([m.jnt_qposadr[joint_id(n)] for n in ARM_JOINTS])
-        self._q_index = np.array([m.jnt_qposadr[joint_id(n)] for n in cfg.actuated_joints])
+        self.actuated_qpos_index = np.array([m.jnt_qposadr[joint_id(n)]
+                                             for n in cfg.actuated_joints])
         self._v_index = np.array([m.jnt_dofadr[joint_id(n)] for n in cfg.actuated_joints])
         self._held_q_index = np.array([m.jnt_qposadr[joint_id(n)] for n in cfg.held_joints],
                                       dtype=int)
@@ -120,7 +121,7 @@ class UR5Reach(Env):
         self._low = jnp.asarray(cfg.allowable_low, dtype=jnp.float32)
         self._high = jnp.asarray(cfg.allowable_high, dtype=jnp.float32)
         self._held = jnp.asarray(cfg.held_positions, dtype=jnp.float32)
-        self._max_step = cfg.max_joint_speed * cfg.control_dt
+        self.max_joint_step = cfg.max_joint_speed * cfg.control_dt  # rad per control step
         self._data0 = mjx.make_data(self.mjx_model, device=device)
         self._init_obstacles()
 
@@ -160,7 +161,8 @@ class UR5Reach(Env):
         """A fresh episode: start angles and target drawn from ``rng`` (a PRNGKey)."""
         k_start, k_target, k_next = jax.random.split(rng, 3)
         q = targets.sample_start(k_start, self.cfg)
-        qpos = self._data0.qpos.at[self._q_index].set(q).at[self._held_q_index].set(self._held)
+        qpos = self._data0.qpos.at[self.actuated_qpos_index].set(q)
+        qpos = qpos.at[self._held_q_index].set(self._held)
         data = self._data0.replace(qpos=qpos, ctrl=self._ctrl(self._data0.ctrl, q))
         data = self._kinematics(data)
         extra_info = {}
@@ -207,15 +209,15 @@ class UR5Reach(Env):
         action = jnp.clip(action, -1.0, 1.0)
         joint_target = state.info["joint_target"]
         if cfg.action_mode == "absolute":
-            goal = self._low + (action + 1.0) * 0.5 * (self._high - self._low)
+            goal = cfg.absolute_goal(action)
         elif cfg.action_mode == "residual":
             goal = jnp.clip(state.info["goal_q"] + action * cfg.residual_range, self._low,
                             self._high)
         else:
-            goal = jnp.clip(joint_target + action * self._max_step, self._low, self._high)
+            goal = jnp.clip(joint_target + action * self.max_joint_step, self._low, self._high)
         # Both ends lie in the (convex) allowable box, so the rate-limited target does too.
-        joint_target = joint_target + jnp.clip(goal - joint_target, -self._max_step,
-                                               self._max_step)
+        joint_target = joint_target + jnp.clip(goal - joint_target, -self.max_joint_step,
+                                               self.max_joint_step)
         data = state.pipeline_state.replace(ctrl=self._ctrl(state.pipeline_state.ctrl,
                                                             joint_target))
         if self.has_obstacles:
@@ -228,7 +230,7 @@ class UR5Reach(Env):
             data, poses = jax.lax.scan(substep, data, None, length=cfg.physics_substeps)
             data, stops = self._hard_stop(data)
             poses = poses.at[-1].set(data.qpos)
-            clear = obstacles.least(jax.vmap(self._clearance, in_axes=(0, None))(
+            clear = obstacles.least(jax.vmap(self.clearance, in_axes=(0, None))(
                 poses, state.info["obstacles"]))
         else:
             data = jax.lax.fori_loop(0, cfg.physics_substeps,
@@ -310,7 +312,9 @@ class UR5Reach(Env):
                            jnp.float32)
 
     # --- obstacles ---------------------------------------------------------------------
-    def _clearance(self, qpos: jax.Array, boxes: jax.Array) -> jax.Array:
+    def clearance(self, qpos: jax.Array, boxes: jax.Array) -> jax.Array:
+        """Least distance, m, from the arm at ``qpos`` (nq,) to ``boxes`` and the table
+        (negative where they overlap)."""
         return obstacles.clearance(self.arm_geometry, qpos, boxes, self._table_top)
 
     def _draw_clear_episode(self, key: jax.Array, data: mjx.Data):
@@ -343,7 +347,7 @@ class UR5Reach(Env):
             jax.vmap(lambda q: self._data0.qpos.at[self.arm_qpos_index].set(q))(goals)])
         layout_of = jnp.concatenate([jnp.arange(layouts),
                                      jnp.repeat(jnp.arange(layouts), per_layout)])
-        clear = jax.vmap(self._clearance)(poses, boxes[layout_of])
+        clear = jax.vmap(self.clearance)(poses, boxes[layout_of])
         start_clear, goal_clear = clear[:layouts], clear[layouts:].reshape(layouts, per_layout)
         reach = in_range.reshape(layouts, per_layout) & (goal_clear >= cfg.collision_margin)
         passed = (reach & far & (start_clear >= cfg.collision_margin)[:, None]).reshape(-1)
@@ -367,7 +371,7 @@ class UR5Reach(Env):
     # --- helpers in MJX's (model, data) form --------------------------------------------
     def joint_angles(self, data: mjx.Data) -> jax.Array:
         """Angles (n_actuated,) of the actuated joints."""
-        return data.qpos[self._q_index]
+        return data.qpos[self.actuated_qpos_index]
 
     def end_effector(self, data: mjx.Data) -> jax.Array:
         """Position (3,) of the suction tip."""
@@ -409,12 +413,12 @@ class UR5Reach(Env):
         return jnp.linalg.norm(tool_axis - DOWN)
 
     def _hard_stop(self, data: mjx.Data) -> tuple[mjx.Data, jax.Array]:
-        q = data.qpos[self._q_index]
+        q = data.qpos[self.actuated_qpos_index]
         v = data.qvel[self._v_index]
         below, above = q < self._low, q > self._high
         v = jnp.where((below & (v < 0)) | (above & (v > 0)), 0.0, v)
         q = jnp.clip(q, self._low, self._high)
-        data = data.replace(qpos=data.qpos.at[self._q_index].set(q),
+        data = data.replace(qpos=data.qpos.at[self.actuated_qpos_index].set(q),
                             qvel=data.qvel.at[self._v_index].set(v))
         return data, (below | above).sum().astype(jnp.float32)
 

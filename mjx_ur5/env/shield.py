@@ -65,8 +65,8 @@ class Shield(Wrapper):
         data = state.pipeline_state
         q = env.joint_angles(data)
         target = state.info["joint_target"]
-        goal = env._low + (jnp.clip(action, -1.0, 1.0) + 1.0) * 0.5 * (env._high - env._low)
-        step = jnp.clip(goal - target, -env._max_step, env._max_step)
+        goal = env.cfg.absolute_goal(jnp.clip(action, -1.0, 1.0))
+        step = jnp.clip(goal - target, -env.max_joint_step, env.max_joint_step)
         # (M, n) candidate targets, the whole step first; all lie in the allowable box, as
         # target and goal do.
         candidates = target + self._masks * step
@@ -80,9 +80,9 @@ class Shield(Wrapper):
             poses = jnp.concatenate([q + self._fractions[:, None] * ahead[:, None],
                                      past[:, None]], axis=1)
             full = jnp.broadcast_to(data.qpos, (*poses.shape[:2], data.qpos.shape[0]))
-            full = full.at[..., env._q_index].set(poses)
+            full = full.at[..., env.actuated_qpos_index].set(poses)
             boxes = state.info["obstacles"]
-            dist = jax.vmap(jax.vmap(lambda p: env._clearance(p, boxes)))(full)
+            dist = jax.vmap(jax.vmap(lambda p: env.clearance(p, boxes)))(full)
             return (dist >= self.margin).all(axis=1)
 
         def fallback():
@@ -96,4 +96,4 @@ class Shield(Wrapper):
         chosen = jax.lax.cond(clear(candidates[:1])[0], lambda: candidates[0], fallback)
         # The absolute action whose goal is the chosen target: within one rate-limited step
         # of the last target, the env sets exactly it.
-        return 2.0 * (chosen - env._low) / (env._high - env._low) - 1.0
+        return env.cfg.absolute_action(chosen)

@@ -27,7 +27,6 @@ from mjx_ur5._xla import (
 )
 from mjx_ur5.checkpoints import CheckpointError
 from mjx_ur5.env.reach import make_env
-from mjx_ur5.env.shield import Shield
 from mjx_ur5.evaluation import render as rendering
 from mjx_ur5.evaluation.evaluate import checkpoint_actor, evaluate
 from mjx_ur5.evaluation.policy import load_policy
@@ -79,7 +78,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--shield", type=float, default=None, metavar="MARGIN",
                    help="obstacle scenes: run the policy behind the safety shield, which "
                         "lets a servo step through only if its motion keeps MARGIN m of "
-                        "clearance (env/shield.py)")
+                        "clearance (env/shield.py); it replaces the margin of a policy trained "
+                        "behind the shield, and 0 runs without one")
     add_compile_cache_flag(p)
     add_verbose_flag(p)
     return p
@@ -128,13 +128,18 @@ def _run(args: argparse.Namespace, log: Callable[[str], None]) -> int:
     if args.render is not None:
         rendering.check_gl()  # fail before the rollout, not after it
 
-    env = make_env(env_cfg)
+    margin = env_cfg.shield_margin if args.shield is None else args.shield
     if args.shield is not None:
+        # Replaces the margin of a policy trained behind the shield rather than wrapping it
+        # twice; 0 runs such a policy without its shield.
         try:
-            env = Shield(env, margin=args.shield)
+            env = make_env(env_cfg.replace(shield_margin=args.shield))
         except ValueError as err:
             raise ReportError(f"--shield {args.shield:g}: {err}") from None
-        log(f"behind the safety shield, keeping {args.shield:g} m of clearance")
+    else:
+        env = make_env(env_cfg)
+    if margin > 0:
+        log(f"behind the safety shield, keeping {margin:g} m of clearance")
     act, params = checkpoint_actor(policy)
     evaluation = evaluate(env, act, params, args.seed, args.num_targets, log=log)
     report = build_report(
@@ -142,7 +147,7 @@ def _run(args: argparse.Namespace, log: Callable[[str], None]) -> int:
         source={"checkpoint": str(policy.path), "run_dir": str(policy.run_dir),
                 "step": policy.step},
         config=policy.config.to_json(), backend=jax.default_backend())
-    report["shield_margin"] = args.shield
+    report["shield_margin"] = margin or None
     if args.json is not None:
         args.json.write_text(dumps_report(report))
     log("")

@@ -199,7 +199,7 @@ class UR5ReachEnv(gymnasium.Env):
                              f"{action.shape}")
         target = self.joint_target
         if cfg.action_mode == "absolute":
-            goal = self._low + (action + 1.0) * 0.5 * (self._high - self._low)
+            goal = cfg.absolute_goal(action)
         else:
             goal = np.clip(target + action * self._max_step, self._low, self._high)
         self.joint_target = target + np.clip(goal - target, -self._max_step, self._max_step)
