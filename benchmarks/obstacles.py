@@ -112,20 +112,19 @@ def shield_latency(shield: Shield, calls: int = 200) -> float:
                              jnp.zeros(shield.action_size, jnp.float32), calls=calls)
 
 
-def actor_row(env, act, params, seed: int, num_targets: int,
-              shield_margin: float = 0.0) -> dict[str, Any]:
+def actor_row(env, act, params, seed: int, num_targets: int) -> dict[str, Any]:
     """The measures of deterministic actor ``act`` on the held-out set (``evaluate``, the
-    dense C MuJoCo re-check included), behind a ``Shield`` of ``shield_margin`` if > 0; time
-    per query = batch-1 latency (the shield's included) x mean steps."""
-    shield = Shield(env, margin=shield_margin) if shield_margin > 0 else None
-    result = evaluate(shield or env, act, params, seed, num_targets)
+    dense C MuJoCo re-check included) in ``env``, which may be a ``Shield``; time per query =
+    batch-1 latency (the shield's included) x mean steps."""
+    shield = env if isinstance(env, Shield) else None
+    result = evaluate(env, act, params, seed, num_targets)
     m = result.per_episode
     touched = (m["recheck_obstacle_contacts"] > 0) | (m["recheck_self_contacts"] > 0)
     per_action = action_latency(act, params, env.observation_size)
     if shield is not None:
         per_action += shield_latency(shield)
     return {
-        "shield_margin": shield_margin or None,
+        "shield_margin": shield.margin if shield is not None else None,
         "success_rate": float(m["success"].mean()),
         "pose_success_rate": float(m["pose_success"].mean()),
         "collision_rate": float(m["collision"].mean()),
@@ -149,19 +148,18 @@ def policy_row(run_dir: Path, scene: str, seed: int, num_targets: int,
     if Path(policy.config.env.scene).name != Path(scene).name:
         raise SystemExit(f"error: {run_dir} was trained on {policy.config.env.scene!r}, "
                          f"not {scene!r}")
-    env = make_env(policy.config.env)
-    trained_margin = policy.config.env.shield_margin   # trained (and so judged) shielded
-    if shield_margin and env.cfg.action_mode != "absolute":
+    cfg = policy.config.env
+    if shield_margin and cfg.action_mode != "absolute":
         return None
+    # A run trained behind the shield is judged behind its own margin.
+    env = make_env(cfg.replace(shield_margin=shield_margin or cfg.shield_margin))
     act, params = checkpoint_actor(policy)
     summary_path = run_dir / "summary.json"
     summary = json.loads(summary_path.read_text()) if summary_path.is_file() else {}
-    method = policy.algo + (" + shield" if shield_margin or trained_margin else "")
+    method = policy.algo + (" + shield" if isinstance(env, Shield) else "")
     row = {"method": method, "checkpoint": str(policy.path), "env_steps": policy.step,
-           **actor_row(env, act, params, seed, num_targets, shield_margin),
+           **actor_row(env, act, params, seed, num_targets),
            "train_seconds": summary.get("wall_seconds")}
-    if trained_margin:
-        row["shield_margin"] = trained_margin
     return row
 
 
@@ -176,10 +174,10 @@ def _trained_shield(run_dir: Path) -> float:
 def direct_row(scene: str, seed: int, num_targets: int,
                shield_margin: float = 0.0) -> dict[str, Any]:
     """The no-planning baseline (``baselines.direct``) on the scene's default env."""
-    env = make_env(scene=scene)
+    env = make_env(scene=scene, shield_margin=shield_margin)
     act, params = direct_actor(env)
     method = DIRECT + (" + shield" if shield_margin else "")
-    return {"method": method, **actor_row(env, act, params, seed, num_targets, shield_margin),
+    return {"method": method, **actor_row(env, act, params, seed, num_targets),
             "train_seconds": None}
 
 

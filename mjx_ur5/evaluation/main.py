@@ -128,16 +128,17 @@ def _run(args: argparse.Namespace, log: Callable[[str], None]) -> int:
     if args.render is not None:
         rendering.check_gl()  # fail before the rollout, not after it
 
-    margin = env_cfg.shield_margin if args.shield is None else args.shield
     if args.shield is not None:
         # Replaces the margin of a policy trained behind the shield rather than wrapping it
         # twice; 0 runs such a policy without its shield.
         try:
-            env = make_env(env_cfg.replace(shield_margin=args.shield))
+            env_cfg = env_cfg.replace(shield_margin=args.shield)
+            env = make_env(env_cfg)
         except ValueError as err:
             raise ReportError(f"--shield {args.shield:g}: {err}") from None
     else:
         env = make_env(env_cfg)
+    margin = env_cfg.shield_margin
     if margin > 0:
         log(f"behind the safety shield, keeping {margin:g} m of clearance")
     act, params = checkpoint_actor(policy)
