@@ -14,6 +14,9 @@ scene gets OMPL rows only) on the held-out set ``valid_target_set_keys(env, --se
   action at a time);
 - the direct move (``baselines.direct``: the tool-down IK pose commanded at once, no
   planning), judged as the policy is: how many episodes need planning at all;
+- the via-pose planner (``baselines.via``: the direct move or a detour through one via pose,
+  checked with the env's capsule distances at the episode's start), unless
+  ``--no-via-planner``; time per query = its batch-1 plan + its commands;
 - with ``--shield MARGIN ...`` (m; 0 is no shield, the default), the policy and the direct
   move behind the safety shield (``env.shield``) of each margin, its batch-1 latency per step
   added to the action's;
@@ -52,6 +55,8 @@ from benchmarks.env_sps import make_env_rollout  # noqa: E402
 from benchmarks.provenance import TRAINING_PACKAGES, device_info, versions  # noqa: E402
 from mjx_ur5.baselines.direct import NAME as DIRECT  # noqa: E402
 from mjx_ur5.baselines.direct import direct_actor  # noqa: E402
+from mjx_ur5.baselines.via import NAME as VIA  # noqa: E402
+from mjx_ur5.baselines.via import ViaPlanner, via_actor  # noqa: E402
 from mjx_ur5.env import AutoResetVmap, default_reset_slots, make_env  # noqa: E402
 from mjx_ur5.env.shield import Shield  # noqa: E402
 from mjx_ur5.evaluation.evaluate import checkpoint_actor, evaluate  # noqa: E402
@@ -137,6 +142,7 @@ def actor_row(env, act, params, seed: int, num_targets: int) -> dict[str, Any]:
         "ee_path_length_median": float(np.median(m["ee_path_length"])),
         "jerk_rms_median": float(np.nanmedian(m["jerk_rms"])),
         "eval_rollout_seconds": result.rollout_seconds,
+        "steps_mean": float(m["steps"].mean()),
     }
 
 
@@ -156,7 +162,9 @@ def policy_row(run_dir: Path, scene: str, seed: int, num_targets: int,
     act, params = checkpoint_actor(policy)
     summary_path = run_dir / "summary.json"
     summary = json.loads(summary_path.read_text()) if summary_path.is_file() else {}
-    method = policy.algo + (" + shield" if isinstance(env, Shield) else "")
+    learned = f"imitation of the {policy.config.train.teacher} planner" \
+        if policy.config.train.teacher else policy.algo
+    method = learned + (" + shield" if isinstance(env, Shield) else "")
     row = {"method": method, "checkpoint": str(policy.path), "env_steps": policy.step,
            **actor_row(env, act, params, seed, num_targets),
            "train_seconds": summary.get("wall_seconds")}
@@ -179,6 +187,21 @@ def direct_row(scene: str, seed: int, num_targets: int,
     method = DIRECT + (" + shield" if shield_margin else "")
     return {"method": method, **actor_row(env, act, params, seed, num_targets),
             "train_seconds": None}
+
+
+def via_row(scene: str, seed: int, num_targets: int) -> dict[str, Any]:
+    """The via-pose planner (``baselines.via``) driving the scene's default env; time per
+    query = its plan at batch 1 (made once, at the episode's start) + the steps' commands."""
+    planner = ViaPlanner(make_env(scene=scene), drive=True)
+    act, params = via_actor(planner)
+    row = {"method": VIA, **actor_row(planner, act, params, seed, num_targets),
+           "train_seconds": None}
+    state = planner.reset(jax.random.PRNGKey(0))
+    plan_seconds = _seconds_per_call(planner.plan, state, calls=20)
+    per_command = _seconds_per_call(planner.command, state)
+    row.update(seconds_per_plan=plan_seconds, seconds_per_action=per_command,
+               seconds_per_query=plan_seconds + per_command * row["steps_mean"])
+    return row
 
 
 def ompl_rows(scene: str, seed: int, num_targets: int, planners: list[str],
@@ -217,6 +240,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--workers", type=int, default=0, help="OMPL processes (0: one per core)")
     p.add_argument("--sps-envs", type=int, default=256,
                    help="envs of the env steps/s comparison (0 skips it)")
+    p.add_argument("--via-planner", action=argparse.BooleanOptionalAction, default=True,
+                   help="add a row for the via-pose planner (mjx_ur5/baselines/via.py)")
     p.add_argument("--shield", type=float, nargs="+", default=[0.0], metavar="MARGIN",
                    help="judge the policy and the direct move behind the safety shield "
                         "keeping each MARGIN m of clearance (0: without the shield)")
@@ -241,6 +266,7 @@ def main(argv: list[str] | None = None) -> int:
                 "versions": versions(TRAINING_PACKAGES), "seed": args.seed, "scenes": []}
     margins = list(dict.fromkeys(args.shield))
     direct_rows: dict[str, list[dict[str, Any]]] = {}  # one set per scene, however many runs
+    via_rows: dict[str, dict[str, Any]] = {}
     for scene, run_dir in pairs:
         sps = rates.get(scene, {}).get("default")
         rows = []
@@ -257,6 +283,10 @@ def main(argv: list[str] | None = None) -> int:
             direct_rows[scene] = [direct_row(scene, args.seed, args.num_targets, margin)
                                   for margin in margins]
         rows += direct_rows[scene]
+        if args.via_planner:
+            if scene not in via_rows:
+                via_rows[scene] = via_row(scene, args.seed, args.num_targets)
+            rows.append(via_rows[scene])
         if args.planners:
             rows += ompl_rows(scene, args.seed, args.num_targets, args.planners,
                               args.time_limits, args.workers)

@@ -15,7 +15,7 @@ import textwrap
 import typing
 from typing import Any
 
-from mjx_ur5.config import RunConfig, TrainConfig, backend_defaults
+from mjx_ur5.config import TEACHERS, RunConfig, TrainConfig, backend_defaults
 from mjx_ur5.env.config import ACTION_MODES, EnvConfig
 from mjx_ur5.learner.agent import LearnerConfig
 from mjx_ur5.messages import OneLineParser
@@ -55,6 +55,8 @@ def _add_field(group, field: dataclasses.Field, hint, default: Any, doc: str) ->
         kwargs["type"] = hint
         if field.name == "algo":
             kwargs["choices"] = ("ddpg", "td3")
+        if field.name == "teacher":
+            kwargs["choices"] = TEACHERS
         if field.name == "action_mode":
             kwargs["choices"] = ACTION_MODES
         if field.name == "success_rule":

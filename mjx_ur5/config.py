@@ -16,6 +16,7 @@ from mjx_ur5.env.config import EnvConfig
 from mjx_ur5.learner.agent import LearnerConfig
 
 CONFIG_KIND = "mjx_ur5.run_config"
+TEACHERS = ("", "via")  # TrainConfig.teacher
 CONFIG_VERSION = 2
 # Env settings added in version 2, with the values that rebuild a version-1 run's env as it
 # trained (success on arrival alone, the paper's r_o).
@@ -80,6 +81,16 @@ class TrainConfig:
     Same states either way, only the cost differs. 0: one in eight of each device's envs in
     obstacle scenes, whose resets check candidate poses for collisions, and every env at once
     in free space, whose resets are cheap."""
+    teacher: str = ""
+    """'': reinforcement learning with the learner's algo. 'via': imitate the via-pose
+    planner (mjx_ur5/baselines/via.py) by DAgger instead, in obstacle scenes: each round runs
+    num_envs episodes, driven by the planner or the network, labels every step with the
+    planner's command and fits the actor to all labels so far."""
+    imitation_rounds: int = 12
+    """--teacher via: DAgger rounds (collect, then fit), each ending with an evaluation and a
+    checkpoint."""
+    imitation_updates: int = 2000
+    """--teacher via: Adam steps of batch_size per round."""
     devices: int = 1
     """Devices to train on, data-parallel: the envs, their observations and the replay buffer
     are split evenly over them, the networks and optimisers replicated, each update samples
@@ -89,7 +100,7 @@ class TrainConfig:
     def __post_init__(self) -> None:
         positive = ("num_envs", "total_env_steps", "steps_per_iteration", "batch_size",
                     "buffer_size", "eval_every", "num_eval_targets", "checkpoint_every",
-                    "keep_checkpoints")
+                    "keep_checkpoints", "imitation_rounds", "imitation_updates")
         for name in positive:
             value = getattr(self, name)
             if not isinstance(value, int) or value < 1:
@@ -124,6 +135,14 @@ class TrainConfig:
                                      f"{self.devices}; choose a multiple of {self.devices}")
         if self.resume and not self.run_dir:
             raise ValueError("--resume needs --run-dir naming the run to continue")
+        if self.teacher not in TEACHERS:
+            raise ValueError(f"teacher must be one of {TEACHERS} ('' for reinforcement "
+                             f"learning), got {self.teacher!r}")
+        if self.teacher and self.resume:
+            raise ValueError("an imitation run (--teacher) does not resume: its data set is "
+                             "not saved; start a new run")
+        if self.teacher and self.devices > 1:
+            raise ValueError("an imitation run (--teacher) runs on one device; drop --devices")
 
     def noise_scales(self) -> np.ndarray:
         """Exploration noise std of each env (see ``exploration_noise_max``): (num_envs,)."""

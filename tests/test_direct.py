@@ -10,6 +10,7 @@ import pytest
 
 from benchmarks import obstacles as obstacles_benchmark
 from mjx_ur5.baselines.direct import NAME, direct_actor
+from mjx_ur5.baselines.via import NAME as VIA
 from mjx_ur5.env import make_env
 from mjx_ur5.evaluation.evaluate import evaluate
 
@@ -54,7 +55,7 @@ def test_obstacles_benchmark_reports_the_direct_move(tmp_path):
                                      "--shield", "0", "0.01"]) == 0
     report = json.loads(out.read_text())
     (scene,) = report["scenes"]
-    row, shielded = scene["rows"]
+    row, shielded, via = scene["rows"]
     assert row["method"] == NAME and row["train_seconds"] is None
     assert row["shield_margin"] is None
     for r in (row, shielded):
@@ -63,6 +64,10 @@ def test_obstacles_benchmark_reports_the_direct_move(tmp_path):
         assert r["seconds_per_query"] > 0
     assert shielded["method"] == NAME + " + shield" and shielded["shield_margin"] == 0.01
     assert shielded["collision_rate"] == 0.0 and shielded["recheck_contact_rate"] == 0.0
+    # The via-pose planner's row: its plan's time is part of each query's.
+    assert via["method"] == VIA and via["shield_margin"] is None
+    assert via["seconds_per_query"] > via["seconds_per_plan"] > 0
+    assert 0.0 <= via["pose_success_rate"] <= via["success_rate"] <= 1.0
     with pytest.raises(SystemExit):
         obstacles_benchmark.main(["--json", str(out), "--scene", "pillar.xml",
                                   "--shield", "-1"])

@@ -154,7 +154,7 @@ def iteration_fn(env: UR5Reach, cfg: RunConfig,
             "return_sum": (ret * nxt.done).sum(),
             "return_sq_sum": (ret**2 * nxt.done).sum(),
             "limit_stops": nxt.metrics["limit_stops"].sum(),
-            "limit_violations": _violations(env, nxt.info["final_obs"]).sum(),
+            "limit_violations": joint_limit_violations(env, nxt.info["final_obs"]).sum(),
         }
         if env.has_obstacles:
             stats["collisions"] = nxt.metrics["collision"].sum()
@@ -226,7 +226,7 @@ def average_policy(average: dict, actor: dict, rate: float) -> dict:
     return jax.tree.map(lambda a, o: a + rate * (o - a), average, actor)
 
 
-def _violations(env: UR5Reach, obs: jnp.ndarray) -> jnp.ndarray:
+def joint_limit_violations(env: UR5Reach, obs: jnp.ndarray) -> jnp.ndarray:
     """Actuated joints outside their allowable range after a step: (num_envs,).
 
     Reads the joint angles of the state each step reached (``final_obs``, before any reset).

@@ -17,6 +17,7 @@ from mjx_ur5.checkpoints import CheckpointError, locate, newest_config
 from mjx_ur5.cli import build_parser, config_from_args
 from mjx_ur5.config import PRESETS, default_preset
 from mjx_ur5.messages import OneLineParser
+from mjx_ur5.training.imitate import ImitationError
 from mjx_ur5.training.run import NothingToDo, TrainingDiverged, train
 from mjx_ur5.training.sharding import DeviceError, initialize_distributed
 
@@ -95,7 +96,7 @@ def _main(argv: list[str]) -> int:
     except NothingToDo as err:
         print(f"nothing to do: {err}")
         return 0
-    except (CheckpointError, DeviceError) as err:
+    except (CheckpointError, DeviceError, ImitationError) as err:
         parser.exit(2, f"train.py: error: {' '.join(str(err).split())}\n")
     except TrainingDiverged as err:
         parser.exit(3, f"train.py: training diverged: {err}\n")

@@ -38,6 +38,7 @@ from mjx_ur5.env.targets import valid_target_set_keys
 from mjx_ur5.evaluation.rollout import rollout, summarize
 from mjx_ur5.jsonutil import clean_json
 from mjx_ur5.learner.agent import policy_fn
+from mjx_ur5.training.imitate import imitate
 from mjx_ur5.training.loop import TrainState, make_iteration, plan_train_state
 from mjx_ur5.training.records import METRICS_CSV, MetricsLog, plot_curves
 from mjx_ur5.training.sharding import (
@@ -144,7 +145,33 @@ def train(cfg: RunConfig, log=print,
     True (a benchmark's "train until 99%").
     """
     with _StopSignals() as stop:
+        if cfg.train.teacher:
+            return _imitate(cfg, log, stop)
         return _train(cfg, log, stop_when, stop)
+
+
+def _imitate(cfg: RunConfig, log, stop: _StopSignals) -> TrainResult:
+    """A ``--teacher`` run (``training.imitate``): a new run directory, its config, the
+    rounds, the summary."""
+    tc = cfg.train
+    run_dir = Path(tc.run_dir) if tc.run_dir else default_run_dir(cfg)
+    if (run_dir / "checkpoints").exists():
+        raise CheckpointError(f"{run_dir} already holds a run; choose another --run-dir "
+                              f"(nothing was overwritten)")
+    cfg = dataclasses.replace(cfg, train=dataclasses.replace(tc, run_dir=str(run_dir)))
+    run_dir.mkdir(parents=True, exist_ok=True)
+    (run_dir / "config.json").write_text(cfg.dumps())
+    t_start = time.time()
+    out = imitate(cfg, run_dir, make_evaluator, lambda: stop.name, log)
+    result = TrainResult(
+        run_dir=run_dir, checkpoint=out.checkpoint, env_steps=out.env_steps,
+        eval_success_rate=out.summary["success_rate"],
+        eval_pose_success_rate=out.summary["pose_success_rate"],
+        num_eval_targets=tc.num_eval_targets, wall_seconds=time.time() - t_start,
+        compile_seconds=out.compile_seconds, limit_violations=out.limit_violations,
+        limit_stops=out.limit_stops, started_at=t_start, stopped_by=out.stopped_by)
+    write_summary(run_dir, result)
+    return result
 
 
 def _train(cfg: RunConfig, log, stop_when, stop: _StopSignals) -> TrainResult:

@@ -1,0 +1,152 @@
+"""Imitation of the via-pose planner (``--teacher via``): the rounds' data, the fit, and the
+run through train.py into a checkpoint that eval.py reads."""
+
+from __future__ import annotations
+
+import csv
+import json
+import re
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+import pytest
+
+from mjx_ur5.baselines.via import ViaPlanner
+from mjx_ur5.cli import build_parser, config_from_args
+from mjx_ur5.config import RunConfig, TrainConfig
+from mjx_ur5.env import make_env
+from mjx_ur5.evaluation.main import main as eval_main
+from mjx_ur5.evaluation.policy import load_policy
+from mjx_ur5.learner.agent import init_learner, policy_action
+from mjx_ur5.learner.normalizer import Normalizer
+from mjx_ur5.training.imitate import beta, make_collect, make_fit
+from mjx_ur5.training.main import main as train_main
+
+TINY = ["--scene", "clutter.xml", "--action-mode", "residual", "--teacher", "via",
+        "--num-envs", "8", "--imitation-rounds", "2", "--imitation-updates", "30",
+        "--batch-size", "64", "--actor-hidden", "32", "32", "--num-eval-targets", "4",
+        "--episode-length", "40", "--no-progress"]
+
+
+def _config(argv: list[str]) -> RunConfig:
+    parser = build_parser("test", "cpu")
+    return config_from_args(parser.parse_args(argv), "cpu")
+
+
+def test_beta_schedule():
+    """The planner drives every episode of round 0, half less a tenth per round after."""
+    assert [round(beta(r), 6) for r in range(7)] == [1.0, 0.4, 0.3, 0.2, 0.1, 0.0, 0.0]
+
+
+def test_round_with_the_planner_driving_is_the_planners_episodes():
+    """With beta 1 the collected steps are the driving planner's own episodes (same resets,
+    same commands): observations and labels match a rollout of ``ViaPlanner(drive=True)``
+    step for step, and a step is kept exactly while its episode runs."""
+    cfg = _config(TINY)
+    env = make_env(cfg.env)
+    teacher = ViaPlanner(env, seed=cfg.train.seed)
+    n = env.action_size
+    params = init_learner(jax.random.PRNGKey(0), cfg.learner, env.observation_size,
+                          n).actor_params
+    normalizer = Normalizer.create(env.observation_size)
+    key = jax.random.PRNGKey(7)
+    obs, label, alive, counts = make_collect(teacher, cfg)(params, normalizer, key, 1.0)
+    n_envs, length = cfg.train.num_envs, cfg.env.episode_length
+    obs = np.asarray(obs).reshape(length, n_envs, -1)
+    label = np.asarray(label).reshape(length, n_envs, n)
+    alive = np.asarray(alive).reshape(length, n_envs)
+
+    driver = ViaPlanner(env, seed=cfg.train.seed, drive=True)
+    k_reset, _ = jax.random.split(key)
+    state = jax.vmap(driver.reset)(jax.random.split(k_reset, n_envs))
+    running = np.ones(n_envs, bool)
+    step = jax.jit(jax.vmap(driver.step))
+    command = jax.jit(jax.vmap(driver.command))
+    for t in range(length):
+        np.testing.assert_array_equal(alive[t] > 0, running)
+        np.testing.assert_allclose(obs[t][running], np.asarray(state.obs)[running], atol=1e-5)
+        np.testing.assert_allclose(label[t][running], np.asarray(command(state))[running],
+                                   atol=1e-6)
+        state = step(state, jnp.zeros((n_envs, n)))
+        running &= ~(np.asarray(state.done) > 0)
+    assert int(counts["successes"]) + int(counts["collisions"]) <= n_envs
+
+
+def test_fit_moves_the_actor_onto_its_labels():
+    """The fit lowers the squared error to a fixed labelled set, drawing only from its first
+    ``count`` rows (the rest of the arrays, labelled far off, never pull the actor)."""
+    cfg = _config(TINY + ["--imitation-updates", "300"])
+    n, obs_size, count = 4, 8, 256
+    rng = np.random.default_rng(0)
+    obs = rng.normal(size=(2 * count, obs_size)).astype(np.float32)
+    labels = np.tanh(obs[:, :n] @ rng.normal(size=(n, n)).astype(np.float32) * 0.5)
+    labels[count:] = 0.99  # beyond count: never drawn
+    params = init_learner(jax.random.PRNGKey(1), cfg.learner, obs_size, n).actor_params
+    optimizer = optax.adam(1e-3)
+    normalizer = Normalizer.create(obs_size)
+
+    def error(p, rows):
+        own = policy_action(cfg.learner, p, normalizer.apply(jnp.asarray(obs[rows])), n)
+        return float(jnp.square(own - labels[rows]).sum(-1).mean())
+
+    before = error(params, slice(0, count))
+    fit = make_fit(cfg, optimizer, n)
+    params, _, loss = fit(params, optimizer.init(params), normalizer, jnp.asarray(obs),
+                          jnp.asarray(labels), count, jax.random.PRNGKey(2))
+    after = error(params, slice(0, count))
+    assert after < 0.25 * before
+    assert abs(float(loss) - after) < 0.5 * before
+    assert error(params, slice(count, 2 * count)) > after
+
+
+def test_train_py_teacher_run_writes_a_checkpoint_eval_reads(tmp_path, capsys):
+    run_dir = tmp_path / "run"
+    assert train_main(TINY + ["--run-dir", str(run_dir)]) == 0
+    out = capsys.readouterr().out
+    assert "round 1:" in out and "done:" in out
+    with (run_dir / "metrics.csv").open() as f:
+        rows = list(csv.DictReader(f))
+    assert len(rows) == 2
+    steps = [int(r["env_steps"]) for r in rows]
+    assert 0 < steps[0] < steps[1] <= 2 * 8 * 40
+    summary = json.loads((run_dir / "summary.json").read_text())
+    assert summary["env_steps"] == steps[1] and summary["stopped_by"] == "budget"
+    policy = load_policy(run_dir)
+    assert policy.step == steps[1] and policy.config.train.teacher == "via"
+    assert policy.config.env.action_mode == "residual"
+    report = tmp_path / "eval.json"
+    assert eval_main(["--checkpoint", str(run_dir), "--num-targets", "4",
+                      "--json", str(report)]) == 0
+    assert json.loads(report.read_text())["num_targets"] == 4
+    # The same directory again is refused, and nothing in it changes.
+    before = sorted(p.name for p in (run_dir / "checkpoints").iterdir())
+    with pytest.raises(SystemExit) as exit_info:
+        train_main(TINY + ["--run-dir", str(run_dir)])
+    assert exit_info.value.code == 2
+    assert sorted(p.name for p in (run_dir / "checkpoints").iterdir()) == before
+
+
+@pytest.mark.parametrize("argv, named", [
+    (["--teacher", "via"], r"no(ne)? .*obstacles|has none"),
+    (["--teacher", "via", "--scene", "pillar.xml", "--action-mode", "delta"], r"absolute"),
+    (["--teacher", "foo"], r"--teacher"),
+])
+def test_teacher_flags_that_cannot_run_exit_2_in_one_line(argv, named, tmp_path, capsys):
+    with pytest.raises(SystemExit) as exit_info:
+        train_main(argv + ["--run-dir", str(tmp_path / "r"), "--no-progress"])
+    assert exit_info.value.code == 2
+    err = capsys.readouterr().err
+    assert "Traceback" not in err
+    last = err.strip().splitlines()[-1]
+    assert "error" in last and re.search(named, last), err
+
+
+def test_imitation_config_refuses_resume_and_devices():
+    with pytest.raises(ValueError, match="does not resume"):
+        TrainConfig(teacher="via", resume=True, run_dir="x")
+    with pytest.raises(ValueError, match="one device"):
+        TrainConfig(teacher="via", devices=2)
+    with pytest.raises(ValueError, match="teacher"):
+        TrainConfig(teacher="rrt")

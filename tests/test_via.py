@@ -1,0 +1,100 @@
+"""The via-pose planner: its path model against the env's servos, its commands, and its
+episodes against the dense C MuJoCo re-check."""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from mjx_ur5.baselines.direct import direct_actor
+from mjx_ur5.baselines.via import ViaPlanner, via_actor
+from mjx_ur5.env import make_env
+from mjx_ur5.evaluation.evaluate import evaluate
+
+
+def test_servo_path_by_hand():
+    """Every joint at the same top speed, each stopping where it arrives: with samples at
+    s = 0, 0.5, 1 of the largest move (1 rad), the 0.5-rad and -0.2-rad joints have arrived
+    by the middle sample."""
+    planner = ViaPlanner(make_env(scene="pillar.xml"), samples=3)
+    path = np.asarray(planner.servo_path(jnp.zeros(4), jnp.array([1.0, 0.5, -0.2, 0.0])))
+    np.testing.assert_allclose(path, [[0, 0, 0, 0], [0.5, 0.5, -0.2, 0], [1, 0.5, -0.2, 0]],
+                               atol=1e-7)
+
+
+def test_servo_path_is_what_the_env_does_with_a_held_command():
+    """The env's rate limit moves the servo targets along the planner's path model: with the
+    largest move ten steps long, the targets after k steps of one absolute command are the
+    path's k-th of 11 samples."""
+    env = make_env(scene="pillar.xml")
+    state = env.reset(jax.random.PRNGKey(2))
+    start = np.asarray(state.info["joint_target"], np.float64)
+    low, high = np.array(env.cfg.allowable_low), np.array(env.cfg.allowable_high)
+    move = 10 * env.max_joint_step * np.array([1.0, -0.3, 0.55, 0.1])
+    # Each joint moves the way that stays inside its range.
+    move = np.where(start + move <= high, move, -move)
+    aim = start + move
+    assert ((aim >= low) & (aim <= high)).all()
+    path = np.asarray(ViaPlanner(env, samples=11).servo_path(jnp.asarray(start),
+                                                            jnp.asarray(aim)))
+    command = env.cfg.absolute_action(jnp.asarray(aim, jnp.float32))
+    for k in range(1, 11):
+        state = env.step(state, command)
+        np.testing.assert_allclose(np.asarray(state.info["joint_target"]), path[k], atol=2e-5)
+
+
+def test_plan_and_commands_in_both_action_modes():
+    """The plan's via lies within reach of the goal and inside the ranges; the command is
+    the via (absolute mode) or its offset from the goal (residual mode), and the goal, or
+    0, once the via is passed."""
+    for mode in ("absolute", "residual"):
+        env = make_env(scene="clutter.xml", action_mode=mode)
+        planner = ViaPlanner(env, reach=0.8)
+        states = jax.vmap(planner.reset)(jax.random.split(jax.random.PRNGKey(5), 6))
+        via, goal = np.asarray(states.info["via"]), np.asarray(states.info["via_goal"])
+        assert (np.abs(via - goal) <= 0.8 + 1e-6).all()
+        assert (via >= np.array(env.cfg.allowable_low) - 1e-6).all()
+        assert (via <= np.array(env.cfg.allowable_high) + 1e-6).all()
+        direct = np.asarray(states.info["via_passed"]) > 0
+        np.testing.assert_array_equal(direct, np.abs(via - goal).max(axis=1) == 0)
+        command = np.asarray(jax.vmap(planner.command)(states))
+        passed = states.replace(info=dict(states.info, via_passed=jnp.ones(6)))
+        after = np.asarray(jax.vmap(planner.command)(passed))
+        if mode == "residual":
+            np.testing.assert_allclose(command, (via - goal) / env.cfg.residual_range,
+                                       atol=1e-6)
+            np.testing.assert_allclose(after, 0.0, atol=1e-7)
+            np.testing.assert_allclose(goal, np.asarray(states.info["goal_q"]), atol=1e-7)
+        else:
+            np.testing.assert_allclose(command, env.cfg.absolute_action(via), atol=1e-6)
+            np.testing.assert_allclose(after, env.cfg.absolute_action(goal), atol=1e-6)
+
+
+def test_planner_goes_round_what_the_direct_move_hits():
+    """On the pillar's held-out episodes the direct move runs into the pillar now and then;
+    the planner's paths keep clear of it in the env and in the dense C MuJoCo re-check of
+    every physics substep, and reach at least as many targets."""
+    env = make_env(scene="pillar.xml")
+    act, params = direct_actor(env)
+    direct = evaluate(env, act, params, seed=0, num_targets=48).per_episode
+    planner = ViaPlanner(env, drive=True)
+    act, params = via_actor(planner)
+    via = evaluate(planner, act, params, seed=0, num_targets=48).per_episode
+    assert direct["collision"].sum() >= 3        # the test has something to go round
+    assert via["collision"].sum() == 0
+    assert (via["recheck_obstacle_contacts"] == 0).all()
+    assert (via["recheck_self_contacts"] == 0).all()
+    assert via["success"].sum() >= direct["success"].sum() + direct["collision"].sum() - 2
+
+
+def test_planner_refuses_what_it_cannot_plan():
+    with pytest.raises(ValueError, match="none"):
+        ViaPlanner(make_env())
+    with pytest.raises(ValueError, match="absolute"):
+        ViaPlanner(make_env(scene="pillar.xml", action_mode="delta"))
+    with pytest.raises(ValueError, match="reach"):
+        ViaPlanner(make_env(scene="pillar.xml", action_mode="residual", residual_range=0.5))
+    with pytest.raises(ValueError, match="drive"):
+        via_actor(ViaPlanner(make_env(scene="pillar.xml")))
