@@ -191,14 +191,15 @@ def direct_row(scene: str, seed: int, num_targets: int,
 
 def via_row(scene: str, seed: int, num_targets: int) -> dict[str, Any]:
     """The via-pose planner (``baselines.via``) driving the scene's default env; time per
-    query = its plan at batch 1 (made once, at the episode's start) + the steps' commands."""
+    query = its plan at batch 1 (made once, at the episode's start) + each step's command
+    and check of the way on."""
     planner = ViaPlanner(make_env(scene=scene), drive=True)
     act, params = via_actor(planner)
     row = {"method": VIA, **actor_row(planner, act, params, seed, num_targets),
            "train_seconds": None}
     state = planner.reset(jax.random.PRNGKey(0))
     plan_seconds = _seconds_per_call(planner.plan, state, calls=20)
-    per_command = _seconds_per_call(planner.command, state)
+    per_command = _seconds_per_call(lambda s: (planner.command(s), planner.passes(s)), state)
     row.update(seconds_per_plan=plan_seconds, seconds_per_action=per_command,
                seconds_per_query=plan_seconds + per_command * row["steps_mean"])
     return row

@@ -132,23 +132,26 @@ class ViaPlanner(Wrapper):
         return cfg.absolute_action(node)
 
     def step(self, state: State, action: jax.Array) -> State:
-        env = self.env
-        new = env.step(state, self.command(state) if self.drive else action)
+        new = self.env.step(state, self.command(state) if self.drive else action)
         # Passed once the arm itself (not only its servo targets, which it lags: turning them
         # earlier would cut the corner) is at the via, or once the servo path from where the
         # arm is to the goal is clear. The second makes the switch a function of the pose
         # and the boxes, which a network that sees them can learn, and it shortcuts the
         # detour where it can.
-        data = new.pipeline_state
+        passed = jnp.maximum(state.info["via_passed"], self.passes(new).astype(jnp.float32))
+        return new.replace(info=dict(new.info, via_passed=passed))
+
+    def passes(self, state: State) -> jax.Array:
+        """Whether the arm in ``state`` is at the via or has a clear servo path to the goal."""
+        env = self.env
+        data = state.pipeline_state
         q = env.joint_angles(data)
         boxes = state.info["obstacles"]
         poses = self.servo_path(q, state.info["via_goal"])
         clear = jax.vmap(lambda p: env.clearance(
             data.qpos.at[env.actuated_qpos_index].set(p), boxes))(poses).min()
-        there = (jnp.abs(q - state.info["via"]).max() < self.tolerance) | \
+        return (jnp.abs(q - state.info["via"]).max() < self.tolerance) | \
             (clear >= state.info["via_margin"])
-        passed = jnp.maximum(state.info["via_passed"], there.astype(jnp.float32))
-        return new.replace(info=dict(new.info, via_passed=passed))
 
 
 def via_actor(planner: ViaPlanner):
