@@ -49,8 +49,8 @@ TOLERANCE = 0.05  # rad: the arm this close to the via (every joint) counts as t
 
 
 class ViaPlanner(Wrapper):
-    """``env`` (an obstacle-scene ``UR5Reach`` in the 'absolute' action mode) with a
-    direct-or-one-via plan made at every reset (module doc)."""
+    """``env`` (an obstacle-scene ``UR5Reach`` in the 'absolute' or 'residual' action mode)
+    with a direct-or-one-via plan made at every reset (module doc)."""
 
     def __init__(self, env: Env, num_via: int = NUM_VIA, samples: int = SAMPLES,
                  margin: float = MARGIN, tolerance: float = TOLERANCE, reach: float = REACH,
