@@ -21,10 +21,10 @@ from mjx_ur5.evaluation.main import main as eval_main
 from mjx_ur5.evaluation.policy import load_policy
 from mjx_ur5.learner.agent import init_learner, policy_action
 from mjx_ur5.learner.normalizer import Normalizer
-from mjx_ur5.training.imitate import beta, make_collect, make_fit
+from mjx_ur5.training.imitate import actor_head, beta, make_collect, make_fit
 from mjx_ur5.training.main import main as train_main
 
-TINY = ["--scene", "clutter.xml", "--action-mode", "residual", "--teacher", "via",
+TINY = ["--scene", "pillar.xml", "--action-mode", "residual", "--teacher", "via",
         "--num-envs", "8", "--imitation-rounds", "2", "--imitation-updates", "30",
         "--batch-size", "64", "--actor-hidden", "32", "32", "--num-eval-targets", "4",
         "--episode-length", "40", "--no-progress"]
@@ -91,14 +91,42 @@ def test_fit_moves_the_actor_onto_its_labels():
         own = policy_action(cfg.learner, p, normalizer.apply(jnp.asarray(obs[rows])), n)
         return float(jnp.square(own - labels[rows]).sum(-1).mean())
 
+    def loss_fn(p, norm, o, label):
+        return jnp.square(policy_action(cfg.learner, p, norm.apply(o), n) - label).sum(-1).mean()
+
     before = error(params, slice(0, count))
-    fit = make_fit(cfg, optimizer, n)
+    fit = make_fit(cfg, optimizer, loss_fn)
     params, _, loss = fit(params, optimizer.init(params), normalizer, jnp.asarray(obs),
                           jnp.asarray(labels), count, jax.random.PRNGKey(2))
     after = error(params, slice(0, count))
     assert after < 0.25 * before
     assert abs(float(loss) - after) < 0.5 * before
     assert error(params, slice(count, 2 * count)) > after
+
+
+def test_actor_head_fits_ddpg_actor_to_the_planners_commands():
+    """The default head is DDPG's actor (same parameters as the learner's), labelled with
+    the planner's command, and its loss is the squared error summed over joints."""
+    cfg = _config(TINY)
+    env = make_env(cfg.env)
+    teacher = ViaPlanner(env, seed=0)
+    head = actor_head(cfg, teacher)
+    n = env.action_size
+    params = head.init(jax.random.PRNGKey(4))
+    want = init_learner(jax.random.PRNGKey(4), cfg.learner, env.observation_size, n)
+    assert jax.tree.structure(params) == jax.tree.structure(want.actor_params)
+    state = teacher.reset(jax.random.PRNGKey(5))
+    label, command = head.label_of(state)
+    np.testing.assert_array_equal(label, teacher.command(state))
+    np.testing.assert_array_equal(command, label)
+    assert head.label_shape == (n,)
+    rng = np.random.default_rng(1)
+    obs = jnp.asarray(rng.normal(size=(5, env.observation_size)), jnp.float32)
+    labels = rng.uniform(-1, 1, size=(5, n)).astype(np.float32)
+    normalizer = Normalizer.create(env.observation_size)
+    own = np.asarray(policy_action(cfg.learner, params, obs, n))
+    np.testing.assert_allclose(float(head.loss_fn(params, normalizer, obs, labels)),
+                               ((own - labels) ** 2).sum(-1).mean(), rtol=1e-5)
 
 
 def test_train_py_teacher_run_writes_a_checkpoint_eval_reads(tmp_path, capsys):
@@ -150,3 +178,12 @@ def test_imitation_config_refuses_resume_and_devices():
         TrainConfig(teacher="via", devices=2)
     with pytest.raises(ValueError, match="teacher"):
         TrainConfig(teacher="rrt")
+
+
+def test_imitation_runs_get_a_run_name_of_their_own():
+    """Without --run-dir a --teacher run goes to runs/imitate-via-<time>, a DDPG run to
+    runs/ddpg-<time>."""
+    from mjx_ur5.training.run import default_run_dir
+
+    assert default_run_dir(_config(TINY)).name.startswith("imitate-via-")
+    assert default_run_dir(_config(["--scene", "pillar.xml"])).name.startswith("ddpg-")

@@ -301,3 +301,33 @@ def test_dense_recheck_finds_a_path_through_the_pillar():
     hit, clear = checker.check(through), checker.check(above)
     assert hit["obstacle"] > 0 and clear["obstacle"] == 0
     assert hit["configurations"] >= 2.0 / 0.01
+
+
+def test_observed_goal_pose_is_the_tool_down_ik_pose_less_the_angles():
+    """With ``observe_goal_pose`` the observation ends with goal_q - q: goal_q puts C
+    MuJoCo's end effector on the target with the tool straight down, the values before it
+    are those of the plain env, and the tail follows the arm as it moves."""
+    env = make_env(scene="pillar.xml", observe_goal_pose=True)
+    plain = make_env(scene="pillar.xml")
+    n = len(env.cfg.actuated_joints)
+    assert env.observation_size == plain.observation_size + n == observation_size(env.cfg)
+    keys = jax.random.split(jax.random.PRNGKey(3), 4)
+    states = jax.jit(jax.vmap(env.reset))(keys)
+    np.testing.assert_array_equal(states.obs[:, :-n], jax.jit(jax.vmap(plain.reset))(keys).obs)
+    model = _model("pillar.xml")
+    data = mujoco.MjData(model)
+    ee = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_SITE, "end_effector")
+    step = jax.jit(jax.vmap(env.step))
+    for t in range(3):
+        if t:
+            states = step(states, jnp.full((4, env.action_size), 0.3 * t))
+        for i in range(len(keys)):
+            qpos = np.asarray(states.pipeline_state.qpos[i], np.float64)
+            goal_q = qpos[env.actuated_qpos_index] + np.asarray(states.obs[i, -n:], np.float64)
+            data.qpos[:] = qpos
+            data.qpos[env.actuated_qpos_index] = goal_q
+            mujoco.mj_kinematics(model, data)
+            target = np.asarray(states.pipeline_state.mocap_pos[i, 0])
+            np.testing.assert_allclose(data.site_xpos[ee], target, atol=2e-4)
+            tool_axis = data.site_xmat[ee].reshape(3, 3)[:, 2]
+            np.testing.assert_allclose(tool_axis, [0.0, 0.0, -1.0], atol=1e-3)

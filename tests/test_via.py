@@ -59,6 +59,13 @@ def test_plan_and_commands_in_both_action_modes():
         assert (via <= np.array(env.cfg.allowable_high) + 1e-6).all()
         direct = np.asarray(states.info["via_passed"]) > 0
         np.testing.assert_array_equal(direct, np.abs(via - goal).max(axis=1) == 0)
+        np.testing.assert_array_equal(direct, np.asarray(states.info["via_index"]) == 0)
+        np.testing.assert_allclose(goal, np.asarray(states.info["goal_q"]), atol=1e-7)
+        # Candidate k > 0 is the goal offset by offset k - 1, clipped to the ranges.
+        index = np.asarray(states.info["via_index"])
+        offsets = np.asarray(planner.offsets)[np.maximum(index - 1, 0)]
+        expected = np.clip(goal + offsets, env.cfg.allowable_low, env.cfg.allowable_high)
+        np.testing.assert_allclose(via[~direct], expected[~direct], atol=1e-6)
         command = np.asarray(jax.vmap(planner.command)(states))
         passed = states.replace(info=dict(states.info, via_passed=jnp.ones(6)))
         after = np.asarray(jax.vmap(planner.command)(passed))
@@ -66,7 +73,6 @@ def test_plan_and_commands_in_both_action_modes():
             np.testing.assert_allclose(command, (via - goal) / env.cfg.residual_range,
                                        atol=1e-6)
             np.testing.assert_allclose(after, 0.0, atol=1e-7)
-            np.testing.assert_allclose(goal, np.asarray(states.info["goal_q"]), atol=1e-7)
         else:
             np.testing.assert_allclose(command, env.cfg.absolute_action(via), atol=1e-6)
             np.testing.assert_allclose(after, env.cfg.absolute_action(goal), atol=1e-6)

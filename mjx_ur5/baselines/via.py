@@ -40,6 +40,8 @@ import jax.numpy as jnp
 import numpy as np
 from brax.envs.base import Env, State, Wrapper
 
+from mjx_ur5.env.obstacles import least
+
 NAME = "via-pose planner (JAX)"
 NUM_VIA = 64      # via poses tried per episode, besides the direct move
 REACH = 1.0       # rad: largest offset of a via pose from the goal, per joint
@@ -76,16 +78,14 @@ class ViaPlanner(Wrapper):
         self.margin, self.tolerance, self.drive = margin, tolerance, drive
 
     def plan(self, state: State) -> tuple[jax.Array, ...]:
-        """(via (n,), goal (n,), direct, found, margin) for an episode's first ``state``: the
-        via to command first (the goal itself when ``direct``), whether any candidate was
-        clear, and the margin the check kept."""
+        """(via (n,), goal (n,), index, found, margin) for an episode's first ``state``: the
+        via to command first, its index among the candidates (0: the direct move, whose via
+        is the goal itself; k: offset k - 1), whether any candidate was clear, and the margin
+        the check kept."""
         env = self.env
         data = state.pipeline_state
         start = state.info["joint_target"]
-        if env.cfg.action_mode == "residual":
-            goal = state.info["goal_q"]    # the pose the residual actions offset
-        else:
-            goal = env.tool_down_goal(env.target(data))[0][:start.shape[0]]
+        goal = state.info["goal_q"]        # the reset's collision-free tool-down IK pose
         vias = jnp.clip(goal + self.offsets, jnp.asarray(env.cfg.allowable_low, goal.dtype),
                         jnp.asarray(env.cfg.allowable_high, goal.dtype))
         nodes = jnp.concatenate([goal[None], vias])                  # (N, n), direct first
@@ -101,12 +101,13 @@ class ViaPlanner(Wrapper):
         # x boxes distances per episode of a batch. Every path starts and ends at the same
         # two poses, so the margin is at most their own clearance (the reset keeps both at
         # least collision_margin clear).
-        margin = jnp.minimum(self.margin, jnp.minimum(clearance(legs[0, 0]), clearance(goal)))
-        clear = jax.lax.map(lambda poses: jax.vmap(clearance)(poses).min(), legs) >= margin
+        margin = jnp.minimum(self.margin,
+                             jnp.minimum(state.metrics["clearance"], clearance(goal)))
+        clear = jax.lax.map(lambda poses: least(jax.vmap(clearance)(poses)), legs) >= margin
         largest = lambda d: jnp.abs(d).max(axis=-1)  # noqa: E731
         time_of = jnp.where(clear, largest(nodes - start) + largest(goal - nodes), jnp.inf)
         best = jnp.where(clear.any(), jnp.argmin(time_of), 0)
-        return nodes[best], goal, best == 0, clear.any(), margin
+        return nodes[best], goal, best, clear.any(), margin
 
     def servo_path(self, a: jax.Array, b: jax.Array) -> jax.Array:
         """Poses (..., samples, n) of the servo path from ``a`` to ``b`` (..., n)."""
@@ -116,9 +117,9 @@ class ViaPlanner(Wrapper):
 
     def reset(self, rng: jax.Array) -> State:
         state = self.env.reset(rng)
-        via, goal, direct, found, margin = self.plan(state)
-        return state.replace(info=dict(state.info, via=via, via_goal=goal,
-                                       via_passed=direct.astype(jnp.float32),
+        via, goal, index, found, margin = self.plan(state)
+        return state.replace(info=dict(state.info, via=via, via_goal=goal, via_index=index,
+                                       via_passed=(index == 0).astype(jnp.float32),
                                        via_found=found.astype(jnp.float32), via_margin=margin))
 
     def command(self, state: State) -> jax.Array:
@@ -148,8 +149,8 @@ class ViaPlanner(Wrapper):
         q = env.joint_angles(data)
         boxes = state.info["obstacles"]
         poses = self.servo_path(q, state.info["via_goal"])
-        clear = jax.vmap(lambda p: env.clearance(
-            data.qpos.at[env.actuated_qpos_index].set(p), boxes))(poses).min()
+        clear = least(jax.vmap(lambda p: env.clearance(
+            data.qpos.at[env.actuated_qpos_index].set(p), boxes))(poses))
         return (jnp.abs(q - state.info["via"]).max() < self.tolerance) | \
             (clear >= state.info["via_margin"])
 

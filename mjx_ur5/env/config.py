@@ -110,6 +110,10 @@ class EnvConfig:
     """Append to the observation the clearance of each arm capsule to each obstacle, capped
     at ``clearance_cap``: a direct measure of how near each link is to each box, which the
     box descriptions give only through the arm's kinematics."""
+    observe_goal_pose: bool = False
+    """Obstacle scenes: append to the observation the goal's tool-down IK pose minus the
+    actuated joint angles (rad, one per actuated joint): the joint-space move that the
+    direct move makes and that the residual actions offset."""
     clearance_cap: float = 0.3
     """Upper cap of the observed clearances, m: farther than this, a box is out of reach
     within a few control steps and its exact distance does not matter."""

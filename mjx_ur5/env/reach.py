@@ -13,23 +13,23 @@ One environment is pure functions of (model, data); batches come from ``jax.vmap
 Reward r = r_d + r_o + r_a + r_k (eqs. 1-5), each term in ``state.metrics``.
 
 Obstacle scenes (geoms named ``obstacle*``; docs/task.md, "Obstacle scenes") add to this:
-the observation goes on with 8 values per obstacle (``obstacles.observe``: centre, half sizes,
-cos and sin of yaw) and, with ``EnvConfig.observe_clearance``, the clearance of each arm
-capsule to each obstacle (``obstacles.observe_clearance``); ``info['obstacles']`` holds the
-episode's boxes (K, 7), the arm's clearance to them and to the table is checked after every
-physics substep, a collision (clearance below ``collision_margin``) ends the episode as a
-failure with a fifth reward term r_c (``collision_reward``), and every reset draws its
-target (and a randomised scene its boxes) until the start pose is clear and the target has a
-clear tool-down IK pose in range (``info['target_valid']`` is 0 for the rare reset where no
-draw passed). Success follows
+the observation goes on with 8 values per obstacle (``obstacles.observe``: centre, half
+sizes, cos and sin of yaw), with ``EnvConfig.observe_clearance`` the clearance of each arm
+capsule to each obstacle (``obstacles.observe_clearance``), and with
+``EnvConfig.observe_goal_pose`` the goal's IK pose minus the actuated angles;
+``info['obstacles']`` holds the episode's boxes (K, 7), the arm's clearance to them and to
+the table is checked after every physics substep, a collision (clearance below
+``collision_margin``) ends the episode as a failure with a fifth reward term r_c
+(``collision_reward``), and every reset draws its target (and a randomised scene its boxes)
+until the start pose is clear and the target has a clear tool-down IK pose in range
+(``info['target_valid']`` is 0 for the rare reset where no draw passed). Success follows
 ``EnvConfig.success_rule``: 'pose' needs arrival (d_c < r_ah) with the tool within o_th of
 straight down at the same step, 'arrive' arrival alone; success terminates the episode and
-earns r_a. ``state.metrics`` reports both ``arrived`` and ``pose_success`` whatever the rule.
-Joint angles stay inside the allowable ranges by construction: the servo targets are kept in
-range and rate-limited, and after each control step an angle that the servo carried past a
-bound is put back on it with its outward velocity removed (an ideal hard stop). How often that
-stop acts is counted in ``metrics['limit_stops']``.
-"""
+earns r_a. ``state.metrics`` reports both ``arrived`` and ``pose_success`` whatever the
+rule. Joint angles stay inside the allowable ranges by construction: the servo targets are
+kept in range and rate-limited, and after each control step an angle that the servo carried
+past a bound is put back on it with its outward velocity removed (an ideal hard stop). How
+often that stop acts is counted in ``metrics['limit_stops']``. """
 
 from __future__ import annotations
 
@@ -179,8 +179,9 @@ class UR5Reach(Env):
             data = data.replace(mocap_pos=data.mocap_pos.at[0].set(target))
             if self.cfg.action_mode == "residual":
                 goal_q = self.tool_down_goal(target)[0]
-        if self.cfg.action_mode == "residual":
-            # The IK pose the actions offset: the one the obstacle checks found clear.
+        if self.cfg.action_mode == "residual" or self.has_obstacles:
+            # The IK pose the residual actions offset (among obstacles, the one the checks
+            # found clear, which the via planner also reads).
             extra_info["goal_q"] = goal_q[:len(self.cfg.actuated_joints)]
         distance = self._distance(data)
         zero = jnp.zeros(())
@@ -429,6 +430,8 @@ class UR5Reach(Env):
         if self.cfg.observe_clearance:
             parts.append(obstacles.observe_clearance(self.arm_geometry, data.qpos,
                                                      info["obstacles"], self.cfg.clearance_cap))
+        if self.cfg.observe_goal_pose:
+            parts.append(info["goal_q"] - self.joint_angles(data))
         return jnp.concatenate(parts)
 
     def _obs(self, data: mjx.Data) -> jax.Array:
@@ -471,12 +474,15 @@ def _observation_size(cfg: EnvConfig, scene_obstacles: obstacles.SceneObstacles,
     size = OBS_SIZE + obstacles.OBS_PER_OBSTACLE * scene_obstacles.count
     if scene_obstacles.any and cfg.observe_clearance:
         size += num_capsules * scene_obstacles.count
+    if scene_obstacles.any and cfg.observe_goal_pose:
+        size += len(cfg.actuated_joints)
     return size
 
 
 def observation_size(cfg: EnvConfig) -> int:
     """Length of the observation of the env ``cfg`` builds: 17, plus 8 per obstacle, plus
-    with ``observe_clearance`` one per arm capsule and obstacle."""
+    with ``observe_clearance`` one per arm capsule and obstacle, plus with
+    ``observe_goal_pose`` one per actuated joint."""
     model = mujoco.MjModel.from_xml_path(str(scene_path(cfg)))
     scene_obstacles = obstacles.SceneObstacles.from_model(model)
     capsules = len(obstacles.ArmGeometry.from_model(model).capsule_names) \

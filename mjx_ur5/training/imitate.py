@@ -62,6 +62,44 @@ class ImitationResult:
     limit_violations: int
     limit_stops: int
     stopped_by: str
+    policy: dict             # the last round's {"actor_params", "normalizer"}
+
+
+@dataclasses.dataclass(frozen=True)
+class ImitationHead:
+    """The network an imitation run fits and how: ``init(key) -> params``; ``act(params,
+    normalizer, obs (B, obs)) -> actions (B, n)``; ``label_of(state) -> (label, command)``
+    for one env's state (what the step is labelled with and the action that label stands
+    for); ``loss_fn(params, normalizer, obs, labels) -> scalar``; ``label_shape`` and
+    ``label_dtype`` of one label. ``actor_head`` is what ``--teacher`` runs fit."""
+
+    init: Callable
+    act: Callable
+    label_of: Callable
+    loss_fn: Callable
+    label_shape: tuple[int, ...]
+    label_dtype: type = np.float32
+
+
+def actor_head(cfg: RunConfig, teacher: ViaPlanner) -> ImitationHead:
+    """DDPG's actor (so the checkpoint reads as any run's), fitted by squared error to the
+    planner's commands."""
+    env = teacher.env
+    n, obs_size = env.action_size, env.observation_size
+
+    def act(params, normalizer, obs):
+        return policy_action(cfg.learner, params, normalizer.apply(obs), n)
+
+    def label_of(state):
+        command = teacher.command(state)
+        return command, command
+
+    def loss_fn(params, normalizer, obs, label):
+        return jnp.square(act(params, normalizer, obs) - label).sum(-1).mean()
+
+    return ImitationHead(
+        init=lambda key: init_learner(key, cfg.learner, obs_size, n).actor_params,
+        act=act, label_of=label_of, loss_fn=loss_fn, label_shape=(n,))
 
 
 def beta(round_index: int) -> float:
@@ -69,14 +107,16 @@ def beta(round_index: int) -> float:
     return 1.0 if round_index == 0 else max(0.0, 0.5 - 0.1 * round_index)
 
 
-def make_collect(teacher: ViaPlanner, cfg: RunConfig):
+def make_collect(teacher: ViaPlanner, cfg: RunConfig, head: ImitationHead | None = None):
     """Jit'd ``(actor_params, normalizer, key, beta) -> (obs, labels, alive, counts)`` of
     one round: num_envs episodes of episode_length steps, each env driven by the planner
-    (probability beta) or the network; obs (T * B, obs), labels (T * B, n), alive (T * B,)
-    1 where the episode was still running, counts: the round's successes, collisions,
-    hard-stop activations and joint-limit violations."""
+    (probability beta) or the network (``head``, by default ``actor_head``); obs (T * B,
+    obs), labels (T * B, *label_shape), alive (T * B,) 1 where the episode was still
+    running, counts: the round's successes, collisions, hard-stop activations and
+    joint-limit violations."""
     env = teacher.env
-    n_envs, length, n = cfg.train.num_envs, env.cfg.episode_length, teacher.action_size
+    n_envs, length = cfg.train.num_envs, env.cfg.episode_length
+    head = head or actor_head(cfg, teacher)
 
     def collect(actor_params, normalizer, key, share):
         k_reset, k_mix = jax.random.split(key)
@@ -85,9 +125,9 @@ def make_collect(teacher: ViaPlanner, cfg: RunConfig):
 
         def body(carry, _):
             state, alive = carry
-            label = jax.vmap(teacher.command)(state)
-            own = policy_action(cfg.learner, actor_params, normalizer.apply(state.obs), n)
-            new = jax.vmap(teacher.step)(state, jnp.where(by_planner[:, None], label, own))
+            label, command = jax.vmap(head.label_of)(state)
+            own = head.act(actor_params, normalizer, state.obs)
+            new = jax.vmap(teacher.step)(state, jnp.where(by_planner[:, None], command, own))
             keep = alive > 0
             # An ended episode stays as it ended (its steps no longer count).
             state_next = jax.tree.map(
@@ -101,21 +141,19 @@ def make_collect(teacher: ViaPlanner, cfg: RunConfig):
 
         _, (obs, label, alive, counts) = jax.lax.scan(
             body, (state, jnp.ones(n_envs)), None, length=length)
-        return (obs.reshape(-1, obs.shape[-1]), label.reshape(-1, n), alive.reshape(-1),
+        return (obs.reshape(-1, obs.shape[-1]), label.reshape(-1, *label.shape[2:]),
+                alive.reshape(-1),
                 {k: v.sum() for k, v in counts.items()})
 
     return jax.jit(collect)
 
 
-def make_fit(cfg: RunConfig, optimizer: optax.GradientTransformation, n: int):
+def make_fit(cfg: RunConfig, optimizer: optax.GradientTransformation, loss_fn: Callable):
     """Jit'd ``(actor_params, opt_state, normalizer, obs, labels, count, key) -> (actor_params,
-    opt_state, loss)``: ``imitation_updates`` steps on minibatches drawn uniformly from the
-    first ``count`` rows of the fixed-size data arrays."""
+    opt_state, loss)``: ``imitation_updates`` steps of ``loss_fn(params, normalizer, obs,
+    labels)`` (``ImitationHead.loss_fn``) on minibatches drawn uniformly from the first
+    ``count`` rows of the fixed-size data arrays."""
     tc = cfg.train
-
-    def loss_fn(params, normalizer, obs, label):
-        own = policy_action(cfg.learner, params, normalizer.apply(obs), n)
-        return jnp.square(own - label).sum(-1).mean()
 
     def fit(params, opt_state, normalizer, obs, labels, count, key):
         def update(carry, k):
@@ -135,11 +173,16 @@ def make_fit(cfg: RunConfig, optimizer: optax.GradientTransformation, n: int):
 
 def imitate(cfg: RunConfig, run_dir: Path, make_evaluator: Callable,
             should_stop: Callable[[], str | None] = lambda: None,
-            log: Callable[[str], None] = print) -> ImitationResult:
+            log: Callable[[str], None] = print,
+            make_head: Callable[[RunConfig, ViaPlanner], ImitationHead] = actor_head
+            ) -> ImitationResult:
     """Run DAgger per ``cfg`` (``train.teacher`` 'via') into the new ``run_dir``.
 
-    ``make_evaluator(env, cfg)`` gives the jit'd held-out evaluation (``training.run``'s);
-    ``should_stop()`` names a signal that asks the run to stop after the round (None: go on).
+    ``make_evaluator(env, cfg)`` gives the jit'd held-out evaluation ``(params, normalizer)
+    -> summary`` (``training.run``'s, for DDPG's actor); ``should_stop()`` names a signal
+    that asks the run to stop after the round (None: go on); ``make_head`` the network and
+    its loss (checkpoints of another head than ``actor_head`` are not runs that ``eval.py``
+    reads).
     """
     tc = cfg.train
     env = make_env(cfg.env)
@@ -151,22 +194,23 @@ def imitate(cfg: RunConfig, run_dir: Path, make_evaluator: Callable,
         teacher = ViaPlanner(env, seed=tc.seed)
     except ValueError as err:   # an action mode or residual range the planner cannot use
         raise ImitationError(f"--teacher via: {err}") from err
-    n, obs_size = env.action_size, env.observation_size
+    head = make_head(cfg, teacher)
+    obs_size = env.observation_size
     capacity = tc.imitation_rounds * tc.num_envs * env.cfg.episode_length
     key, k_init = jax.random.split(jax.random.PRNGKey(tc.seed))
-    params = init_learner(k_init, cfg.learner, obs_size, n).actor_params
+    params = head.init(k_init)
     optimizer = optax.adam(cfg.learner.actor_lr)
     opt_state = optimizer.init(params)
     normalizer = Normalizer.create(obs_size, tc.normalize_observations)
     # Fixed-size arrays, filled from the front: every round's fit has the same shapes.
     data_obs = np.zeros((capacity, obs_size), np.float32)
-    data_label = np.zeros((capacity, n), np.float32)
+    data_label = np.zeros((capacity, *head.label_shape), head.label_dtype)
     count = 0
     totals = {"limit_violations": 0, "limit_stops": 0}
 
     t0 = time.time()
-    collect = make_collect(teacher, cfg).lower(params, normalizer, key, 1.0).compile()
-    fit = make_fit(cfg, optimizer, n).lower(params, opt_state, normalizer, data_obs,
+    collect = make_collect(teacher, cfg, head).lower(params, normalizer, key, 1.0).compile()
+    fit = make_fit(cfg, optimizer, head.loss_fn).lower(params, opt_state, normalizer, data_obs,
                                            data_label, 1, key).compile()
     evaluator = make_evaluator(env, cfg).lower(params, normalizer).compile()
     compile_seconds = time.time() - t0
@@ -239,4 +283,5 @@ def imitate(cfg: RunConfig, run_dir: Path, make_evaluator: Callable,
         raise CheckpointError("the imitation run saved no checkpoint")
     return ImitationResult(checkpoint=step_dir, env_steps=count, summary=summary,
                            wall_seconds=time.time() - t0, compile_seconds=compile_seconds,
-                           stopped_by=stopped_by, **totals)
+                           stopped_by=stopped_by,
+                           policy={"actor_params": params, "normalizer": normalizer}, **totals)

@@ -102,7 +102,17 @@ def policy_tree(state: TrainState) -> dict:
 
 
 def default_run_dir(cfg: RunConfig) -> Path:
-    return Path("runs") / f"{cfg.learner.algo}-{time.strftime('%Y%m%d-%H%M%S')}"
+    """runs/<algo>-<time>, or runs/imitate-<teacher>-<time> for a ``--teacher`` run."""
+    kind = f"imitate-{cfg.train.teacher}" if cfg.train.teacher else cfg.learner.algo
+    return Path("runs") / f"{kind}-{time.strftime('%Y%m%d-%H%M%S')}"
+
+
+def _refuse_existing(run_dir: Path, resumable: bool) -> None:
+    """CheckpointError if ``run_dir`` already holds a run: a new run never writes over one."""
+    if (run_dir / "checkpoints").exists():
+        hint = "pass --resume to continue it or choose" if resumable else "choose"
+        raise CheckpointError(f"{run_dir} already holds a run; {hint} another --run-dir "
+                              f"(nothing was overwritten)")
 
 
 def make_evaluator(env, cfg: RunConfig):
@@ -155,9 +165,7 @@ def _imitate(cfg: RunConfig, log, stop: _StopSignals) -> TrainResult:
     rounds, the summary."""
     tc = cfg.train
     run_dir = Path(tc.run_dir) if tc.run_dir else default_run_dir(cfg)
-    if (run_dir / "checkpoints").exists():
-        raise CheckpointError(f"{run_dir} already holds a run; choose another --run-dir "
-                              f"(nothing was overwritten)")
+    _refuse_existing(run_dir, resumable=False)   # an imitation run does not resume
     cfg = dataclasses.replace(cfg, train=dataclasses.replace(tc, run_dir=str(run_dir)))
     run_dir.mkdir(parents=True, exist_ok=True)
     (run_dir / "config.json").write_text(cfg.dumps())
@@ -179,9 +187,8 @@ def _train(cfg: RunConfig, log, stop_when, stop: _StopSignals) -> TrainResult:
     run_dir = Path(tc.run_dir) if tc.run_dir else default_run_dir(cfg)
     if tc.resume:
         run_dir, _ = locate(run_dir)
-    elif (run_dir / "checkpoints").exists():
-        raise CheckpointError(f"{run_dir} already holds a run; pass --resume to continue it "
-                              f"or choose another --run-dir (nothing was overwritten)")
+    else:
+        _refuse_existing(run_dir, resumable=True)
     devices = resolve_devices(tc.devices)
     try:
         tc = dataclasses.replace(tc, run_dir=str(run_dir), devices=devices)

@@ -1,0 +1,218 @@
+"""Which network imitates the via-pose planner better: a regression of its command or a
+choice among its candidate paths.
+
+    python benchmarks/imitation_heads.py --json benchmarks/results/imitation_heads_<date>.json \
+        [--scene clutter.xml] [--heads actor choice] [--rounds 12] [--num-envs 256] \
+        [--updates 2000] [--observe-clearance] [--observe-goal-pose] [--num-targets 1000]
+
+Both heads are trained by the same DAgger rounds (``training.imitate``, the settings of
+``train.py --teacher via --action-mode residual``) on the same scene, one after the other
+in this process:
+
+- ``actor``: DDPG's actor (tanh outputs), fitted by squared error to the planner's command,
+  as ``train.py --teacher via`` does;
+- ``choice``: the same hidden layers with one logit per candidate of the planner (the direct
+  move and its ``NUM_VIA`` via offsets), fitted by cross-entropy to the index of the
+  candidate the planner commands (0 once the via is passed); it acts by commanding the
+  offset of its most likely candidate. A regression of a choice between paths that part
+  round an obstacle on different sides averages them; a choice cannot.
+
+Each run's last policy is then judged as ``benchmarks/obstacles.py`` judges a policy
+(``actor_row``: ``evaluate`` on ``valid_target_set_keys(env, --seed, --num-targets)`` with
+the dense C MuJoCo re-check; time per query from the batch-1 action latency).
+
+Output: {"benchmark": "imitation_heads", "device", "date", "versions", "scene", "settings",
+"runs": [{"head", "success_rate", "pose_success_rate", "collision_rate",
+"recheck_contact_rate", "seconds_per_query", "train_seconds", "env_steps", "rounds",
+"curve": [[wall_s, env_steps, eval_success_rate], ...], ...}]}.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import dataclasses
+import datetime
+import json
+import sys
+import tempfile
+from pathlib import Path
+
+if __package__ in (None, ""):
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+import flax.linen as nn  # noqa: E402
+import jax  # noqa: E402
+import jax.numpy as jnp  # noqa: E402
+import numpy as np  # noqa: E402
+import optax  # noqa: E402
+
+import mjx_ur5  # noqa: E402,F401  (sets the XLA flags before JAX starts)
+from benchmarks.obstacles import actor_row  # noqa: E402
+from benchmarks.provenance import TRAINING_PACKAGES, device_info, versions  # noqa: E402
+from mjx_ur5.baselines.via import ViaPlanner  # noqa: E402
+from mjx_ur5.cli import build_parser, config_from_args  # noqa: E402
+from mjx_ur5.config import RunConfig  # noqa: E402
+from mjx_ur5.env import make_env  # noqa: E402
+from mjx_ur5.env.targets import valid_target_set_keys  # noqa: E402
+from mjx_ur5.evaluation.rollout import rollout, summarize  # noqa: E402
+from mjx_ur5.training.imitate import ImitationHead, actor_head, imitate  # noqa: E402
+
+HEADS = ("actor", "choice")
+
+
+class ChoiceNet(nn.Module):
+    """An MLP with one logit per candidate path."""
+
+    hidden: tuple[int, ...]
+    choices: int
+
+    @nn.compact
+    def __call__(self, obs: jnp.ndarray) -> jnp.ndarray:
+        x = obs
+        for width in self.hidden:
+            x = nn.relu(nn.Dense(width)(x))
+        return nn.Dense(self.choices)(x)
+
+
+def choice_head(cfg: RunConfig, teacher: ViaPlanner) -> ImitationHead:
+    """One logit per candidate of ``teacher`` (module doc); 'residual' action mode only,
+    where candidate k's command is its fixed offset from the goal."""
+    if cfg.env.action_mode != "residual":
+        raise ValueError("the choice head commands offsets from the goal: it needs "
+                         f"--action-mode residual, not {cfg.env.action_mode!r}")
+    n = teacher.action_size
+    # Candidate 0: the goal itself (residual 0); k: offset k - 1 (the env clips the target
+    # to the allowable ranges, as the planner's clipped via).
+    table = jnp.concatenate([jnp.zeros((1, n)), teacher.offsets / cfg.env.residual_range])
+    net = ChoiceNet(tuple(cfg.learner.actor_hidden), table.shape[0])
+
+    def act(params, normalizer, obs):
+        return table[jnp.argmax(net.apply(params, normalizer.apply(obs)), axis=-1)]
+
+    def label_of(state):
+        index = jnp.where(state.info["via_passed"] > 0, 0, state.info["via_index"])
+        return index.astype(jnp.int32), teacher.command(state)
+
+    def loss_fn(params, normalizer, obs, label):
+        logits = net.apply(params, normalizer.apply(obs))
+        return optax.softmax_cross_entropy_with_integer_labels(logits, label).mean()
+
+    return ImitationHead(
+        init=lambda key: net.init(key, jnp.zeros((1, teacher.observation_size))),
+        act=act, label_of=label_of, loss_fn=loss_fn, label_shape=(), label_dtype=np.int32)
+
+
+MAKE_HEAD = {"actor": actor_head, "choice": choice_head}
+
+
+def evaluator_for(head: ImitationHead):
+    """``make_evaluator`` for ``imitate``: the held-out summary of ``head``'s policy."""
+    def make_evaluator(env, cfg: RunConfig):
+        keys = valid_target_set_keys(env, cfg.train.eval_seed, cfg.train.num_eval_targets)
+
+        def evaluate(params, normalizer):
+            return summarize(rollout(env, lambda obs: head.act(params, normalizer, obs), keys))
+
+        return jax.jit(evaluate)
+
+    return make_evaluator
+
+
+def train_argv(args) -> list[str]:
+    argv = ["--scene", args.scene, "--action-mode", "residual", "--teacher", "via",
+            "--num-envs", str(args.num_envs), "--imitation-rounds", str(args.rounds),
+            "--imitation-updates", str(args.updates), "--batch-size", str(args.batch_size),
+            "--actor-hidden", *map(str, args.hidden), "--seed", str(args.train_seed),
+            "--no-progress"]
+    if args.observe_clearance:
+        argv.append("--observe-clearance")
+    if args.observe_goal_pose:
+        argv.append("--observe-goal-pose")
+    if args.num_eval_targets:
+        argv += ["--num-eval-targets", str(args.num_eval_targets)]
+    if args.episode_length:
+        argv += ["--episode-length", str(args.episode_length)]
+    return argv
+
+
+def run_head(name: str, cfg: RunConfig, seed: int, num_targets: int) -> dict:
+    """Train head ``name`` per ``cfg`` (in a scratch run directory) and judge its policy."""
+    heads = {}
+
+    def make_head(c, teacher):
+        heads[name] = MAKE_HEAD[name](c, teacher)
+        return heads[name]
+
+    with tempfile.TemporaryDirectory() as scratch:
+        run_dir = Path(scratch) / name
+        cfg = dataclasses.replace(cfg, train=dataclasses.replace(cfg.train,
+                                                                 run_dir=str(run_dir)))
+        # The evaluator is made after the head, inside ``imitate``.
+        result = imitate(cfg, run_dir, lambda env, c: evaluator_for(heads[name])(env, c),
+                         log=lambda line: print(f"[{name}] {line}", flush=True),
+                         make_head=make_head)
+        with (run_dir / "metrics.csv").open() as f:
+            curve = [[float(r["wall_seconds"]), int(r["env_steps"]),
+                      float(r["eval_success_rate"])] for r in csv.DictReader(f)]
+    head = heads[name]
+    row = actor_row(make_env(cfg.env), lambda p, obs: head.act(p["actor_params"],
+                                                                  p["normalizer"], obs),
+                    result.policy, seed, num_targets)
+    return {"head": name, **row, "train_seconds": result.wall_seconds,
+            "compile_seconds": result.compile_seconds, "env_steps": result.env_steps,
+            "rounds": len(curve), "stopped_by": result.stopped_by, "curve": curve}
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--json", type=Path, required=True, help="where to write the results")
+    p.add_argument("--scene", default="clutter.xml", help="obstacle scene under scenes/")
+    p.add_argument("--heads", nargs="+", choices=HEADS, default=list(HEADS),
+                   help="the networks to train, in turn")
+    p.add_argument("--rounds", type=int, default=12, help="DAgger rounds per head")
+    p.add_argument("--num-envs", type=int, default=256, help="episodes per round")
+    p.add_argument("--updates", type=int, default=2000, help="Adam steps per round")
+    p.add_argument("--batch-size", type=int, default=1024, help="minibatch of each step")
+    p.add_argument("--hidden", type=int, nargs="+", default=[256, 256, 256],
+                   help="hidden layer widths of both heads")
+    p.add_argument("--observe-clearance", action=argparse.BooleanOptionalAction,
+                   default=False, help="train and judge with --observe-clearance")
+    p.add_argument("--observe-goal-pose", action=argparse.BooleanOptionalAction,
+                   default=False, help="train and judge with --observe-goal-pose")
+    p.add_argument("--train-seed", type=int, default=0, help="seed of the training runs")
+    p.add_argument("--num-eval-targets", type=int, default=0,
+                   help="held-out targets of each round's evaluation (0: the preset's)")
+    p.add_argument("--episode-length", type=int, default=0,
+                   help="steps per episode (0: the env's default)")
+    p.add_argument("--seed", type=int, default=0, help="held-out set of the final judgement")
+    p.add_argument("--num-targets", type=int, default=1000,
+                   help="held-out targets of the final judgement")
+    args = p.parse_args(argv)
+    parser = build_parser("imitation heads", jax.default_backend())
+    try:
+        cfg = config_from_args(parser.parse_args(train_argv(args)), jax.default_backend())
+        if not make_env(cfg.env).has_obstacles:
+            raise ValueError(f"the scene {args.scene!r} has no obstacles")
+    except ValueError as err:
+        p.error(str(err))
+    document = {"benchmark": "imitation_heads", "device": device_info(),
+                "date": datetime.date.today().isoformat(),
+                "versions": versions(TRAINING_PACKAGES), "scene": args.scene,
+                "settings": {"train_argv": train_argv(args), "seed": args.seed,
+                             "num_targets": args.num_targets},
+                "runs": []}
+    args.json.parent.mkdir(parents=True, exist_ok=True)
+    for name in args.heads:
+        row = run_head(name, cfg, args.seed, args.num_targets)
+        document["runs"].append(row)
+        args.json.write_text(json.dumps(document, indent=1))   # after each head
+        print(f"{name}: success {100 * row['success_rate']:.1f}%, collisions "
+              f"{100 * row['collision_rate']:.1f}%, touching "
+              f"{100 * row['recheck_contact_rate']:.1f}% of {args.num_targets} held-out "
+              f"episodes after {row['train_seconds']:.0f} s", flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
