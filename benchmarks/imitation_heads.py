@@ -3,7 +3,8 @@ choice among its candidate paths.
 
     python benchmarks/imitation_heads.py --json benchmarks/results/imitation_heads_<date>.json \
         [--scene clutter.xml] [--heads actor choice] [--rounds 12] [--num-envs 256] \
-        [--updates 2000] [--observe-clearance] [--observe-goal-pose] [--num-targets 1000]
+        [--updates 2000] [--starts 0] [--observe-clearance] [--observe-goal-pose] \
+        [--num-targets 1000]
 
 Both heads are trained by the same DAgger rounds (``training.imitate``, the settings of
 ``train.py --teacher via --action-mode residual``) on the same scene, one after the other
@@ -122,7 +123,8 @@ def evaluator_for(head: ImitationHead):
 def train_argv(args) -> list[str]:
     argv = ["--scene", args.scene, "--action-mode", "residual", "--teacher", "via",
             "--num-envs", str(args.num_envs), "--imitation-rounds", str(args.rounds),
-            "--imitation-updates", str(args.updates), "--batch-size", str(args.batch_size),
+            "--imitation-updates", str(args.updates), "--imitation-starts", str(args.starts),
+            "--batch-size", str(args.batch_size),
             "--actor-hidden", *map(str, args.hidden), "--seed", str(args.train_seed),
             "--no-progress"]
     if args.observe_clearance:
@@ -173,6 +175,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--rounds", type=int, default=12, help="DAgger rounds per head")
     p.add_argument("--num-envs", type=int, default=256, help="episodes per round")
     p.add_argument("--updates", type=int, default=2000, help="Adam steps per round")
+    p.add_argument("--starts", type=int, default=0,
+                   help="episode starts per round labelled but not run (--imitation-starts)")
     p.add_argument("--batch-size", type=int, default=1024, help="minibatch of each step")
     p.add_argument("--hidden", type=int, nargs="+", default=[256, 256, 256],
                    help="hidden layer widths of both heads")

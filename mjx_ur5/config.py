@@ -91,6 +91,10 @@ class TrainConfig:
     checkpoint."""
     imitation_updates: int = 2000
     """--teacher via: Adam steps of batch_size per round."""
+    imitation_starts: int = 0
+    """--teacher via: episode starts per round that are reset and labelled with the
+    planner's first command but not run, on top of the num_envs episodes: more examples
+    of the choice that decides a detour, at the cost of a reset and a plan each."""
     devices: int = 1
     """Devices to train on, data-parallel: the envs, their observations and the replay buffer
     are split evenly over them, the networks and optimisers replicated, each update samples
@@ -105,6 +109,9 @@ class TrainConfig:
             value = getattr(self, name)
             if not isinstance(value, int) or value < 1:
                 raise ValueError(f"{name} must be a positive integer, got {value!r}")
+        if not isinstance(self.imitation_starts, int) or self.imitation_starts < 0:
+            raise ValueError(f"imitation_starts must be an integer >= 0, got "
+                             f"{self.imitation_starts!r}")
         if self.updates_per_step < 0:
             raise ValueError(f"updates_per_step must be >= 0, got {self.updates_per_step}")
         if self.exploration_noise < 0:

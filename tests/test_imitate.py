@@ -59,7 +59,7 @@ def test_round_with_the_planner_driving_is_the_planners_episodes():
     alive = np.asarray(alive).reshape(length, n_envs)
 
     driver = ViaPlanner(env, seed=cfg.train.seed, drive=True)
-    k_reset, _ = jax.random.split(key)
+    k_reset = jax.random.split(key, 3)[0]
     state = jax.vmap(driver.reset)(jax.random.split(k_reset, n_envs))
     running = np.ones(n_envs, bool)
     step = jax.jit(jax.vmap(driver.step))
@@ -187,3 +187,28 @@ def test_imitation_runs_get_a_run_name_of_their_own():
 
     assert default_run_dir(_config(TINY)).name.startswith("imitate-via-")
     assert default_run_dir(_config(["--scene", "pillar.xml"])).name.startswith("ddpg-")
+
+
+def test_imitation_starts_add_labelled_first_states():
+    """With imitation_starts S the round ends with S rows: first states of fresh resets
+    (the planner's own resets of the round's third key) labelled with its first command,
+    all kept; the episodes' rows before them are those of a round without."""
+    cfg = _config(TINY + ["--imitation-starts", "5"])
+    plain_cfg = _config(TINY)
+    env = make_env(cfg.env)
+    teacher = ViaPlanner(env, seed=cfg.train.seed)
+    params = init_learner(jax.random.PRNGKey(0), cfg.learner, env.observation_size,
+                          env.action_size).actor_params
+    normalizer = Normalizer.create(env.observation_size)
+    key = jax.random.PRNGKey(9)
+    obs, label, alive, _ = make_collect(teacher, cfg)(params, normalizer, key, 1.0)
+    obs0, label0, alive0, _ = make_collect(teacher, plain_cfg)(params, normalizer, key, 1.0)
+    rows = len(obs0)
+    assert len(obs) == rows + 5
+    np.testing.assert_array_equal(obs[:rows], obs0)
+    np.testing.assert_array_equal(alive[rows:], 1.0)
+    first = jax.vmap(teacher.reset)(jax.random.split(jax.random.split(key, 3)[2], 5))
+    np.testing.assert_allclose(obs[rows:], first.obs, atol=1e-6)
+    np.testing.assert_allclose(label[rows:], jax.vmap(teacher.command)(first), atol=1e-6)
+    with pytest.raises(ValueError, match="imitation_starts"):
+        TrainConfig(imitation_starts=-1)

@@ -17,6 +17,7 @@ from mjx_ur5.env import make_env
 from mjx_ur5.learner.normalizer import Normalizer
 
 TINY = ["--scene", "pillar.xml", "--rounds", "1", "--num-envs", "4", "--updates", "10",
+        "--starts", "3",
         "--batch-size", "16", "--hidden", "16", "--num-eval-targets", "2",
         "--episode-length", "30", "--num-targets", "4"]
 
@@ -75,7 +76,8 @@ def test_benchmark_writes_a_row_per_head(tmp_path):
                                  "--observe-goal-pose", *TINY]) == 0
     report = json.loads(out.read_text())
     assert report["benchmark"] == "imitation_heads" and report["scene"] == "pillar.xml"
-    assert "--observe-goal-pose" in report["settings"]["train_argv"]
+    argv = report["settings"]["train_argv"]
+    assert "--observe-goal-pose" in argv and argv[argv.index("--imitation-starts") + 1] == "3"
     (row,) = report["runs"]
     assert row["head"] == "choice" and row["rounds"] == 1 == len(row["curve"])
     assert 0.0 <= row["pose_success_rate"] <= row["success_rate"] <= 1.0

@@ -13,7 +13,8 @@ the observation alone:
             targets pass the via), so the network learns to recover from its own mistakes;
   each round: ``imitation_updates`` Adam steps (``actor_lr``) on minibatches of
             ``batch_size`` drawn from all the data so far, minimising the squared error
-            between the network's action and the label.
+            between the network's action and the label; with ``imitation_starts`` S,
+            each round also adds S episode starts, reset and labelled but not run.
 
 The observation normaliser takes round 0's statistics. The network, the normaliser and the
 checkpoint are those of DDPG's actor, so ``eval.py``, the benchmarks and ``export.py`` read
@@ -110,16 +111,18 @@ def beta(round_index: int) -> float:
 def make_collect(teacher: ViaPlanner, cfg: RunConfig, head: ImitationHead | None = None):
     """Jit'd ``(actor_params, normalizer, key, beta) -> (obs, labels, alive, counts)`` of
     one round: num_envs episodes of episode_length steps, each env driven by the planner
-    (probability beta) or the network (``head``, by default ``actor_head``); obs (T * B,
-    obs), labels (T * B, *label_shape), alive (T * B,) 1 where the episode was still
-    running, counts: the round's successes, collisions, hard-stop activations and
-    joint-limit violations."""
+    (probability beta) or the network (``head``, by default ``actor_head``); obs (T * B +
+    S, obs), labels (T * B + S, *label_shape), alive (T * B + S,) 1 where the episode was
+    still running; the last S = ``imitation_starts`` rows are the first states of episodes
+    that are reset and labelled but not run. counts: the round's successes, collisions,
+    hard-stop activations and joint-limit violations."""
     env = teacher.env
     n_envs, length = cfg.train.num_envs, env.cfg.episode_length
+    starts = cfg.train.imitation_starts
     head = head or actor_head(cfg, teacher)
 
     def collect(actor_params, normalizer, key, share):
-        k_reset, k_mix = jax.random.split(key)
+        k_reset, k_mix, k_starts = jax.random.split(key, 3)
         state = jax.vmap(teacher.reset)(jax.random.split(k_reset, n_envs))
         by_planner = jax.random.uniform(k_mix, (n_envs,)) < share
 
@@ -141,9 +144,14 @@ def make_collect(teacher: ViaPlanner, cfg: RunConfig, head: ImitationHead | None
 
         _, (obs, label, alive, counts) = jax.lax.scan(
             body, (state, jnp.ones(n_envs)), None, length=length)
-        return (obs.reshape(-1, obs.shape[-1]), label.reshape(-1, *label.shape[2:]),
-                alive.reshape(-1),
-                {k: v.sum() for k, v in counts.items()})
+        obs, label = obs.reshape(-1, obs.shape[-1]), label.reshape(-1, *label.shape[2:])
+        alive = alive.reshape(-1)
+        if starts:   # labelled first states of episodes that are not run
+            first = jax.vmap(teacher.reset)(jax.random.split(k_starts, starts))
+            obs = jnp.concatenate([obs, first.obs])
+            label = jnp.concatenate([label, jax.vmap(head.label_of)(first)[0]])
+            alive = jnp.concatenate([alive, jnp.ones(starts)])
+        return obs, label, alive, {k: v.sum() for k, v in counts.items()}
 
     return jax.jit(collect)
 
@@ -196,7 +204,8 @@ def imitate(cfg: RunConfig, run_dir: Path, make_evaluator: Callable,
         raise ImitationError(f"--teacher via: {err}") from err
     head = make_head(cfg, teacher)
     obs_size = env.observation_size
-    capacity = tc.imitation_rounds * tc.num_envs * env.cfg.episode_length
+    capacity = tc.imitation_rounds * (tc.num_envs * env.cfg.episode_length +
+                                      tc.imitation_starts)
     key, k_init = jax.random.split(jax.random.PRNGKey(tc.seed))
     params = head.init(k_init)
     optimizer = optax.adam(cfg.learner.actor_lr)
@@ -205,7 +214,7 @@ def imitate(cfg: RunConfig, run_dir: Path, make_evaluator: Callable,
     # Fixed-size arrays, filled from the front: every round's fit has the same shapes.
     data_obs = np.zeros((capacity, obs_size), np.float32)
     data_label = np.zeros((capacity, *head.label_shape), head.label_dtype)
-    count = 0
+    count = env_steps = 0   # rows of data; steps of the episodes run
     totals = {"limit_violations": 0, "limit_stops": 0}
 
     t0 = time.time()
@@ -235,6 +244,7 @@ def imitate(cfg: RunConfig, run_dir: Path, make_evaluator: Callable,
             data_obs[count:count + len(obs)] = obs
             data_label[count:count + len(obs)] = label
             count += len(obs)
+            env_steps += len(obs) - tc.imitation_starts
             for name in totals:
                 totals[name] += int(counts[name])
             params, opt_state, loss = fit(params, opt_state, normalizer, jnp.asarray(data_obs),
@@ -247,7 +257,7 @@ def imitate(cfg: RunConfig, run_dir: Path, make_evaluator: Callable,
             wall = time.time() - t0
             episodes = tc.num_envs
             metrics_log.write({
-                "env_steps": count, "updates": (r + 1) * tc.imitation_updates,
+                "env_steps": env_steps, "updates": (r + 1) * tc.imitation_updates,
                 "wall_seconds": wall, "episodes": episodes, "actor_loss": float(loss),
                 "train_success_rate": float(counts["successes"]) / episodes,
                 "train_collision_rate": float(counts["collisions"]) / episodes,
@@ -255,15 +265,15 @@ def imitate(cfg: RunConfig, run_dir: Path, make_evaluator: Callable,
                 "limit_violations": int(counts["limit_violations"]),
                 **{f"eval_{k}": v for k, v in summary.items()}})
             log(f"round {r}: planner drives {100 * share:.0f}% of {episodes} episodes, "
-                f"{len(obs):,} steps (data {count:,}), their success "
+                f"{len(obs) - tc.imitation_starts:,} steps (data {count:,}), their success "
                 f"{100 * float(counts['successes']) / episodes:.1f}%, loss {float(loss):.4f} | "
                 f"held-out success {100 * summary['success_rate']:.1f}%, collisions "
                 f"{100 * summary.get('collision_rate', 0.0):.1f}% | {wall:.0f} s")
-            checkpointer.save(count, {"actor_params": params, "opt_state": opt_state,
+            checkpointer.save(env_steps, {"actor_params": params, "opt_state": opt_state,
                                       "normalizer": normalizer},
                               {"actor_params": params, "normalizer": normalizer}, cfg)
-            checkpointer.annotate(count, {"wall_seconds": wall})
-            step_dir = checkpointer.directory / str(count)
+            checkpointer.annotate(env_steps, {"wall_seconds": wall})
+            step_dir = checkpointer.directory / str(env_steps)
             if should_stop():
                 stopped_by = should_stop()
                 break
@@ -281,7 +291,7 @@ def imitate(cfg: RunConfig, run_dir: Path, make_evaluator: Callable,
         metrics_log.close()
     if step_dir is None:
         raise CheckpointError("the imitation run saved no checkpoint")
-    return ImitationResult(checkpoint=step_dir, env_steps=count, summary=summary,
+    return ImitationResult(checkpoint=step_dir, env_steps=env_steps, summary=summary,
                            wall_seconds=time.time() - t0, compile_seconds=compile_seconds,
                            stopped_by=stopped_by,
                            policy={"actor_params": params, "normalizer": normalizer}, **totals)
