@@ -29,7 +29,8 @@ earns r_a. ``state.metrics`` reports both ``arrived`` and ``pose_success`` whate
 rule. Joint angles stay inside the allowable ranges by construction: the servo targets are
 kept in range and rate-limited, and after each control step an angle that the servo carried
 past a bound is put back on it with its outward velocity removed (an ideal hard stop). How
-often that stop acts is counted in ``metrics['limit_stops']``. """
+often that stop acts is counted in ``metrics['limit_stops']``.
+"""
 
 from __future__ import annotations
 
