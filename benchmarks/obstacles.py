@@ -15,8 +15,8 @@ scene gets OMPL rows only) on the held-out set ``valid_target_set_keys(env, --se
 - the direct move (``baselines.direct``: the tool-down IK pose commanded at once, no
   planning), judged as the policy is: how many episodes need planning at all;
 - the via-pose planner (``baselines.via``: the direct move or a detour through one via pose,
-  checked with the env's capsule distances at the episode's start), unless
-  ``--no-via-planner``; time per query = its batch-1 plan + its commands;
+  checked with the env's capsule distances at the episode's start, keeping ``--via-margin``
+  m clear), unless ``--no-via-planner``; time per query = its batch-1 plan + its commands;
 - with ``--shield MARGIN ...`` (m; 0 is no shield, the default), the policy and the direct
   move behind the safety shield (``env.shield``) of each margin, its batch-1 latency per step
   added to the action's;
@@ -55,6 +55,7 @@ from benchmarks.env_sps import make_env_rollout  # noqa: E402
 from benchmarks.provenance import TRAINING_PACKAGES, device_info, versions  # noqa: E402
 from mjx_ur5.baselines.direct import NAME as DIRECT  # noqa: E402
 from mjx_ur5.baselines.direct import direct_actor  # noqa: E402
+from mjx_ur5.baselines.via import MARGIN as VIA_MARGIN  # noqa: E402
 from mjx_ur5.baselines.via import NAME as VIA  # noqa: E402
 from mjx_ur5.baselines.via import ViaPlanner, via_actor  # noqa: E402
 from mjx_ur5.env import AutoResetVmap, default_reset_slots, make_env  # noqa: E402
@@ -189,14 +190,15 @@ def direct_row(scene: str, seed: int, num_targets: int,
             "train_seconds": None}
 
 
-def via_row(scene: str, seed: int, num_targets: int) -> dict[str, Any]:
-    """The via-pose planner (``baselines.via``) driving the scene's default env; time per
-    query = its plan at batch 1 (made once, at the episode's start) + each step's command
-    and check of the way on."""
-    planner = ViaPlanner(make_env(scene=scene), drive=True)
+def via_row(scene: str, seed: int, num_targets: int,
+            margin: float = VIA_MARGIN) -> dict[str, Any]:
+    """The via-pose planner (``baselines.via``, keeping ``margin`` m clear) driving the
+    scene's default env; time per query = its plan at batch 1 (made once, at the episode's
+    start) + each step's command and check of the way on."""
+    planner = ViaPlanner(make_env(scene=scene), margin=margin, drive=True)
     act, params = via_actor(planner)
     row = {"method": VIA, **actor_row(planner, act, params, seed, num_targets),
-           "train_seconds": None}
+           "train_seconds": None, "via_margin": margin}
     state = planner.reset(jax.random.PRNGKey(0))
     plan_seconds = _seconds_per_call(planner.plan, state, calls=20)
     per_command = _seconds_per_call(lambda s: (planner.command(s), planner.passes(s)), state)
@@ -243,12 +245,16 @@ def main(argv: list[str] | None = None) -> int:
                    help="envs of the env steps/s comparison (0 skips it)")
     p.add_argument("--via-planner", action=argparse.BooleanOptionalAction, default=True,
                    help="add a row for the via-pose planner (mjx_ur5/baselines/via.py)")
+    p.add_argument("--via-margin", type=float, default=VIA_MARGIN, metavar="M",
+                   help="clearance, m, that the via-pose planner's paths keep")
     p.add_argument("--shield", type=float, nargs="+", default=[0.0], metavar="MARGIN",
                    help="judge the policy and the direct move behind the safety shield "
                         "keeping each MARGIN m of clearance (0: without the shield)")
     args = p.parse_args(argv)
     if any(m < 0 for m in args.shield):
         p.error(f"--shield margins must be >= 0 (a clearance in m), got {args.shield}")
+    if not args.via_margin > 0:
+        p.error(f"--via-margin must be > 0 (a clearance in m), got {args.via_margin}")
     pairs = []
     for item in args.scene:
         scene, _, run_dir = item.partition("=")
@@ -286,7 +292,8 @@ def main(argv: list[str] | None = None) -> int:
         rows += direct_rows[scene]
         if args.via_planner:
             if scene not in via_rows:
-                via_rows[scene] = via_row(scene, args.seed, args.num_targets)
+                via_rows[scene] = via_row(scene, args.seed, args.num_targets,
+                                          args.via_margin)
             rows.append(via_rows[scene])
         if args.planners:
             rows += ompl_rows(scene, args.seed, args.num_targets, args.planners,

@@ -52,7 +52,7 @@ def test_obstacles_benchmark_reports_the_direct_move(tmp_path):
     out = tmp_path / "obstacles.json"
     assert obstacles_benchmark.main(["--json", str(out), "--scene", "pillar.xml",
                                      "--num-targets", "8", "--planners", "--sps-envs", "0",
-                                     "--shield", "0", "0.01"]) == 0
+                                     "--shield", "0", "0.01", "--via-margin", "0.03"]) == 0
     report = json.loads(out.read_text())
     (scene,) = report["scenes"]
     row, shielded, via = scene["rows"]
@@ -65,12 +65,12 @@ def test_obstacles_benchmark_reports_the_direct_move(tmp_path):
     assert shielded["method"] == NAME + " + shield" and shielded["shield_margin"] == 0.01
     assert shielded["collision_rate"] == 0.0 and shielded["recheck_contact_rate"] == 0.0
     # The via-pose planner's row: its plan's time is part of each query's.
-    assert via["method"] == VIA and via["shield_margin"] is None
+    assert via["method"] == VIA and via["shield_margin"] is None and via["via_margin"] == 0.03
     assert via["seconds_per_query"] > via["seconds_per_plan"] > 0
     assert 0.0 <= via["pose_success_rate"] <= via["success_rate"] <= 1.0
-    with pytest.raises(SystemExit):
-        obstacles_benchmark.main(["--json", str(out), "--scene", "pillar.xml",
-                                  "--shield", "-1"])
+    for bad in (["--shield", "-1"], ["--via-margin", "0"]):
+        with pytest.raises(SystemExit):
+            obstacles_benchmark.main(["--json", str(out), "--scene", "pillar.xml", *bad])
 
 
 def test_residual_mode_offsets_the_ik_pose():

@@ -43,8 +43,11 @@ def test_beta_schedule():
 def test_round_with_the_planner_driving_is_the_planners_episodes():
     """With beta 1 the collected steps are the driving planner's own episodes (same resets,
     same commands): observations and labels match a rollout of ``ViaPlanner(drive=True)``
-    step for step, and a step is kept exactly while its episode runs."""
-    cfg = _config(TINY)
+    step for step, and a step is kept exactly while its episode runs. With
+    imitation_starts S the round ends with S more rows, all kept: the first states of the
+    planner's resets of the round's third key, labelled with its first command."""
+    starts = 5
+    cfg = _config(TINY + ["--imitation-starts", str(starts)])
     env = make_env(cfg.env)
     teacher = ViaPlanner(env, seed=cfg.train.seed)
     n = env.action_size
@@ -54,12 +57,18 @@ def test_round_with_the_planner_driving_is_the_planners_episodes():
     key = jax.random.PRNGKey(7)
     obs, label, alive, counts = make_collect(teacher, cfg)(params, normalizer, key, 1.0)
     n_envs, length = cfg.train.num_envs, cfg.env.episode_length
-    obs = np.asarray(obs).reshape(length, n_envs, -1)
-    label = np.asarray(label).reshape(length, n_envs, n)
-    alive = np.asarray(alive).reshape(length, n_envs)
+    rows = n_envs * length
+    assert len(obs) == len(label) == len(alive) == rows + starts
+    k_reset, _, k_starts = jax.random.split(key, 3)
+    first = jax.vmap(teacher.reset)(jax.random.split(k_starts, starts))
+    np.testing.assert_allclose(obs[rows:], first.obs, atol=1e-6)
+    np.testing.assert_allclose(label[rows:], jax.vmap(teacher.command)(first), atol=1e-6)
+    np.testing.assert_array_equal(alive[rows:], 1.0)
+    obs = np.asarray(obs[:rows]).reshape(length, n_envs, -1)
+    label = np.asarray(label[:rows]).reshape(length, n_envs, n)
+    alive = np.asarray(alive[:rows]).reshape(length, n_envs)
 
     driver = ViaPlanner(env, seed=cfg.train.seed, drive=True)
-    k_reset = jax.random.split(key, 3)[0]
     state = jax.vmap(driver.reset)(jax.random.split(k_reset, n_envs))
     running = np.ones(n_envs, bool)
     step = jax.jit(jax.vmap(driver.step))
@@ -72,6 +81,8 @@ def test_round_with_the_planner_driving_is_the_planners_episodes():
         state = step(state, jnp.zeros((n_envs, n)))
         running &= ~(np.asarray(state.done) > 0)
     assert int(counts["successes"]) + int(counts["collisions"]) <= n_envs
+    with pytest.raises(ValueError, match="imitation_starts"):
+        TrainConfig(imitation_starts=-1)
 
 
 def test_fit_moves_the_actor_onto_its_labels():
@@ -188,27 +199,3 @@ def test_imitation_runs_get_a_run_name_of_their_own():
     assert default_run_dir(_config(TINY)).name.startswith("imitate-via-")
     assert default_run_dir(_config(["--scene", "pillar.xml"])).name.startswith("ddpg-")
 
-
-def test_imitation_starts_add_labelled_first_states():
-    """With imitation_starts S the round ends with S rows: first states of fresh resets
-    (the planner's own resets of the round's third key) labelled with its first command,
-    all kept; the episodes' rows before them are those of a round without."""
-    cfg = _config(TINY + ["--imitation-starts", "5"])
-    plain_cfg = _config(TINY)
-    env = make_env(cfg.env)
-    teacher = ViaPlanner(env, seed=cfg.train.seed)
-    params = init_learner(jax.random.PRNGKey(0), cfg.learner, env.observation_size,
-                          env.action_size).actor_params
-    normalizer = Normalizer.create(env.observation_size)
-    key = jax.random.PRNGKey(9)
-    obs, label, alive, _ = make_collect(teacher, cfg)(params, normalizer, key, 1.0)
-    obs0, label0, alive0, _ = make_collect(teacher, plain_cfg)(params, normalizer, key, 1.0)
-    rows = len(obs0)
-    assert len(obs) == rows + 5
-    np.testing.assert_array_equal(obs[:rows], obs0)
-    np.testing.assert_array_equal(alive[rows:], 1.0)
-    first = jax.vmap(teacher.reset)(jax.random.split(jax.random.split(key, 3)[2], 5))
-    np.testing.assert_allclose(obs[rows:], first.obs, atol=1e-6)
-    np.testing.assert_allclose(label[rows:], jax.vmap(teacher.command)(first), atol=1e-6)
-    with pytest.raises(ValueError, match="imitation_starts"):
-        TrainConfig(imitation_starts=-1)
