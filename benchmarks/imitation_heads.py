@@ -55,9 +55,7 @@ from mjx_ur5.baselines.via import ViaPlanner  # noqa: E402
 from mjx_ur5.cli import build_parser, config_from_args  # noqa: E402
 from mjx_ur5.config import RunConfig  # noqa: E402
 from mjx_ur5.env import make_env  # noqa: E402
-from mjx_ur5.env.targets import valid_target_set_keys  # noqa: E402
-from mjx_ur5.evaluation.rollout import rollout, summarize  # noqa: E402
-from mjx_ur5.training.imitate import ImitationHead, actor_head, imitate  # noqa: E402
+from mjx_ur5.training.imitate import ImitationError, ImitationHead, actor_head, imitate  # noqa: E402
 
 HEADS = ("actor", "choice")
 
@@ -107,19 +105,6 @@ def choice_head(cfg: RunConfig, teacher: ViaPlanner) -> ImitationHead:
 MAKE_HEAD = {"actor": actor_head, "choice": choice_head}
 
 
-def evaluator_for(head: ImitationHead):
-    """``make_evaluator`` for ``imitate``: the held-out summary of ``head``'s policy."""
-    def make_evaluator(env, cfg: RunConfig):
-        keys = valid_target_set_keys(env, cfg.train.eval_seed, cfg.train.num_eval_targets)
-
-        def evaluate(params, normalizer):
-            return summarize(rollout(env, lambda obs: head.act(params, normalizer, obs), keys))
-
-        return jax.jit(evaluate)
-
-    return make_evaluator
-
-
 def train_argv(args) -> list[str]:
     argv = ["--scene", args.scene, "--action-mode", "residual", "--teacher", "via",
             "--num-envs", str(args.num_envs), "--imitation-rounds", str(args.rounds),
@@ -140,26 +125,18 @@ def train_argv(args) -> list[str]:
 
 def run_head(name: str, cfg: RunConfig, seed: int, num_targets: int) -> dict:
     """Train head ``name`` per ``cfg`` (in a scratch run directory) and judge its policy."""
-    heads = {}
-
-    def make_head(c, teacher):
-        heads[name] = MAKE_HEAD[name](c, teacher)
-        return heads[name]
-
     with tempfile.TemporaryDirectory() as scratch:
         run_dir = Path(scratch) / name
         cfg = dataclasses.replace(cfg, train=dataclasses.replace(cfg.train,
                                                                  run_dir=str(run_dir)))
-        # The evaluator is made after the head, inside ``imitate``.
-        result = imitate(cfg, run_dir, lambda env, c: evaluator_for(heads[name])(env, c),
-                         log=lambda line: print(f"[{name}] {line}", flush=True),
-                         make_head=make_head)
+        result = imitate(cfg, run_dir, log=lambda line: print(f"[{name}] {line}", flush=True),
+                         make_head=MAKE_HEAD[name])
         with (run_dir / "metrics.csv").open() as f:
             curve = [[float(r["wall_seconds"]), int(r["env_steps"]),
                       float(r["eval_success_rate"])] for r in csv.DictReader(f)]
-    head = heads[name]
-    row = actor_row(make_env(cfg.env), lambda p, obs: head.act(p["actor_params"],
-                                                                  p["normalizer"], obs),
+    act = result.head.act
+    row = actor_row(make_env(cfg.env), lambda p, obs: act(p["actor_params"], p["normalizer"],
+                                                          obs),
                     result.policy, seed, num_targets)
     return {"head": name, **row, "train_seconds": result.wall_seconds,
             "compile_seconds": result.compile_seconds, "env_steps": result.env_steps,
@@ -196,8 +173,6 @@ def main(argv: list[str] | None = None) -> int:
     parser = build_parser("imitation heads", jax.default_backend())
     try:
         cfg = config_from_args(parser.parse_args(train_argv(args)), jax.default_backend())
-        if not make_env(cfg.env).has_obstacles:
-            raise ValueError(f"the scene {args.scene!r} has no obstacles")
     except ValueError as err:
         p.error(str(err))
     document = {"benchmark": "imitation_heads", "device": device_info(),
@@ -208,7 +183,10 @@ def main(argv: list[str] | None = None) -> int:
                 "runs": []}
     args.json.parent.mkdir(parents=True, exist_ok=True)
     for name in args.heads:
-        row = run_head(name, cfg, args.seed, args.num_targets)
+        try:
+            row = run_head(name, cfg, args.seed, args.num_targets)
+        except ImitationError as err:   # raised before any training, e.g. no obstacles
+            p.error(str(err))
         document["runs"].append(row)
         args.json.write_text(json.dumps(document, indent=1))   # after each head
         print(f"{name}: success {100 * row['success_rate']:.1f}%, collisions "

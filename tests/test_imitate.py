@@ -4,6 +4,7 @@ run through train.py into a checkpoint that eval.py reads."""
 from __future__ import annotations
 
 import csv
+import dataclasses
 import json
 import re
 
@@ -17,11 +18,13 @@ from mjx_ur5.baselines.via import ViaPlanner
 from mjx_ur5.cli import build_parser, config_from_args
 from mjx_ur5.config import RunConfig, TrainConfig
 from mjx_ur5.env import make_env
+from mjx_ur5.env.targets import valid_target_set_keys
 from mjx_ur5.evaluation.main import main as eval_main
 from mjx_ur5.evaluation.policy import load_policy
+from mjx_ur5.evaluation.rollout import rollout, summarize
 from mjx_ur5.learner.agent import init_learner, policy_action
 from mjx_ur5.learner.normalizer import Normalizer
-from mjx_ur5.training.imitate import actor_head, beta, make_collect, make_fit
+from mjx_ur5.training.imitate import actor_head, beta, imitate, make_collect, make_fit
 from mjx_ur5.training.main import main as train_main
 
 TINY = ["--scene", "pillar.xml", "--action-mode", "residual", "--teacher", "via",
@@ -138,6 +141,30 @@ def test_actor_head_fits_ddpg_actor_to_the_planners_commands():
     own = np.asarray(policy_action(cfg.learner, params, obs, n))
     np.testing.assert_allclose(float(head.loss_fn(params, normalizer, obs, labels)),
                                ((own - labels) ** 2).sum(-1).mean(), rtol=1e-5)
+
+
+def test_each_rounds_evaluation_runs_the_heads_own_policy(tmp_path):
+    """``imitate`` judges a round by ``head.act``, not by DDPG's actor: a head that always
+    commands the goal pose itself (residual 0) gets the held-out summary of the direct
+    move on the same targets, whatever its fitted parameters."""
+    cfg = _config(TINY + ["--imitation-rounds", "1"])
+    env = make_env(cfg.env)
+
+    def still_head(c, teacher):
+        return dataclasses.replace(
+            actor_head(c, teacher),
+            act=lambda params, normalizer, obs: jnp.zeros((obs.shape[0], env.action_size)))
+
+    result = imitate(cfg, tmp_path / "run", log=lambda line: None, make_head=still_head)
+    keys = valid_target_set_keys(env, cfg.train.eval_seed, cfg.train.num_eval_targets)
+    want = summarize(rollout(env, lambda obs: jnp.zeros((obs.shape[0], env.action_size)),
+                             keys))
+    assert set(result.summary) == set(want)
+    for k, v in want.items():
+        assert result.summary[k] == pytest.approx(float(v), abs=1e-6), k
+    obs = jnp.zeros((3, env.observation_size))
+    assert np.all(np.asarray(result.head.act(result.policy["actor_params"],
+                                             result.policy["normalizer"], obs)) == 0)
 
 
 def test_train_py_teacher_run_writes_a_checkpoint_eval_reads(tmp_path, capsys):

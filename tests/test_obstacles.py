@@ -154,6 +154,11 @@ def test_resets_are_clear_and_reachable(scene):
     valid = np.asarray(states.info["target_valid"]) > 0
     assert valid.mean() >= 0.95
     assert (np.asarray(states.metrics["clearance"])[valid] >= env.cfg.collision_margin).all()
+    # The goal's clearance kept in info is that of the arm at goal_q in the episode's boxes.
+    goal_clear = jax.vmap(lambda s: env.clearance(s.pipeline_state.qpos.at[
+        env.actuated_qpos_index].set(s.info["goal_q"]), s.info["obstacles"]))(states)
+    np.testing.assert_allclose(states.info["goal_clearance"], goal_clear, atol=1e-6)
+    assert (np.asarray(goal_clear)[valid] >= env.cfg.collision_margin).all()
     model = _model(scene)
     model.opt.disableflags &= ~int(mujoco.mjtDisableBit.mjDSBL_CONTACT)
     data = mujoco.MjData(model)

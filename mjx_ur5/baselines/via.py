@@ -99,10 +99,10 @@ class ViaPlanner(Wrapper):
 
         # One candidate at a time: the whole set at once would hold N x 2 samples x capsules
         # x boxes distances per episode of a batch. Every path starts and ends at the same
-        # two poses, so the margin is at most their own clearance (the reset keeps both at
-        # least collision_margin clear).
-        margin = jnp.minimum(self.margin,
-                             jnp.minimum(state.metrics["clearance"], clearance(goal)))
+        # two poses, so the margin is at most their own clearance (the reset checked both
+        # to be at least collision_margin clear).
+        margin = jnp.minimum(self.margin, jnp.minimum(state.metrics["clearance"],
+                                                      state.info["goal_clearance"]))
         clear = jax.lax.map(lambda poses: least(jax.vmap(clearance)(poses)), legs) >= margin
         largest = lambda d: jnp.abs(d).max(axis=-1)  # noqa: E731
         time_of = jnp.where(clear, largest(nodes - start) + largest(goal - nodes), jnp.inf)

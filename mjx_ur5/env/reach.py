@@ -22,7 +22,9 @@ the table is checked after every physics substep, a collision (clearance below
 ``collision_margin``) ends the episode as a failure with a fifth reward term r_c
 (``collision_reward``), and every reset draws its target (and a randomised scene its boxes)
 until the start pose is clear and the target has a clear tool-down IK pose in range
-(``info['target_valid']`` is 0 for the rare reset where no draw passed). Success follows
+(``info['target_valid']`` is 0 for the rare reset where no draw passed; ``info['goal_q']``
+and ``info['goal_clearance']`` are that IK pose's actuated angles and its clearance). Success
+follows
 ``EnvConfig.success_rule``: 'pose' needs arrival (d_c < r_ah) with the tool within o_th of
 straight down at the same step, 'arrive' arrival alone; success terminates the episode and
 earns r_a. ``state.metrics`` reports both ``arrived`` and ``pose_success`` whatever the
@@ -168,13 +170,15 @@ class UR5Reach(Env):
         data = self._kinematics(data)
         extra_info = {}
         if self.has_obstacles:
-            target, boxes, valid, clear, goal_q = self._draw_clear_episode(k_target, data)
+            target, boxes, valid, clear, goal_q, goal_clear = self._draw_clear_episode(
+                k_target, data)
             mocap = data.mocap_pos
             if self._num_random:
                 mocap = mocap.at[self.scene_obstacles.random_mocap].set(
                     boxes[-self._num_random:, :3])
             data = data.replace(mocap_pos=mocap.at[0].set(target))
-            extra_info = {"obstacles": boxes, "target_valid": valid}
+            extra_info = {"obstacles": boxes, "target_valid": valid,
+                          "goal_clearance": goal_clear}
         else:
             target = targets.sample_target(k_target, self.cfg, data.site_xpos[self._ee])
             data = data.replace(mocap_pos=data.mocap_pos.at[0].set(target))
@@ -320,8 +324,8 @@ class UR5Reach(Env):
         return obstacles.clearance(self.arm_geometry, qpos, boxes, self._table_top)
 
     def _draw_clear_episode(self, key: jax.Array, data: mjx.Data):
-        """(target, boxes, valid, start clearance, IK pose (6,)) of a reset in an obstacle
-        scene.
+        """(target, boxes, valid, start clearance, IK pose (6,), its clearance) of a reset in
+        an obstacle scene.
 
         Draws layouts (randomised scenes) and targets; a pair passes when the start pose is
         clear of the layout and the target is far enough from the start and has a tool-down
@@ -356,7 +360,7 @@ class UR5Reach(Env):
         pick = jnp.argmax(passed)
         layout = pick // per_layout
         return (points.reshape(-1, 3)[pick], boxes[layout], passed.any().astype(jnp.float32),
-                start_clear[layout], goals[pick])
+                start_clear[layout], goals[pick], goal_clear.reshape(-1)[pick])
 
     def tool_down_goal(self, point: jax.Array) -> tuple[jax.Array, jax.Array]:
         """(q (6,), ok): a tool-down IK pose of the end effector at ``point`` whose actuated

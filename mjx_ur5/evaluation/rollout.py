@@ -15,6 +15,7 @@ import jax
 import jax.numpy as jnp
 
 from mjx_ur5.env.reach import UR5Reach
+from mjx_ur5.env.targets import valid_target_set_keys
 
 
 @flax.struct.dataclass
@@ -106,3 +107,15 @@ def summarize(traj: Trajectory) -> dict[str, jnp.ndarray]:
     if traj.collision is not None:
         out["collision_rate"] = traj.collision.mean()
     return out
+
+
+def held_out_evaluator(env: UR5Reach, act: Callable, seed: int, num_targets: int):
+    """Jit'd ``(params, normalizer) -> summarize(...)`` of the deterministic policy
+    ``act(params, normalizer, obs (B, obs)) -> actions (B, n)`` on the held-out set
+    ``(seed, num_targets)``: the evaluation every training run logs."""
+    keys = valid_target_set_keys(env, seed, num_targets)
+
+    def evaluate(params, normalizer):
+        return summarize(rollout(env, lambda obs: act(params, normalizer, obs), keys))
+
+    return jax.jit(evaluate)

@@ -41,6 +41,7 @@ from mjx_ur5.baselines.via import ViaPlanner
 from mjx_ur5.checkpoints import Checkpointer, CheckpointError
 from mjx_ur5.config import RunConfig
 from mjx_ur5.env.reach import make_env
+from mjx_ur5.evaluation.rollout import held_out_evaluator
 from mjx_ur5.learner.agent import init_learner, policy_action
 from mjx_ur5.learner.normalizer import Normalizer
 from mjx_ur5.training.loop import joint_limit_violations
@@ -64,6 +65,7 @@ class ImitationResult:
     limit_stops: int
     stopped_by: str
     policy: dict             # the last round's {"actor_params", "normalizer"}
+    head: ImitationHead      # the network fitted: ``head.act(params, normalizer, obs)``
 
 
 @dataclasses.dataclass(frozen=True)
@@ -129,7 +131,10 @@ def make_collect(teacher: ViaPlanner, cfg: RunConfig, head: ImitationHead | None
         def body(carry, _):
             state, alive = carry
             label, command = jax.vmap(head.label_of)(state)
-            own = head.act(actor_params, normalizer, state.obs)
+            # Where the planner drives every env (round 0) the network is not run.
+            own = jax.lax.cond(share < 1.0,
+                               lambda: head.act(actor_params, normalizer, state.obs),
+                               lambda: jnp.zeros((n_envs, env.action_size), state.obs.dtype))
             new = jax.vmap(teacher.step)(state, jnp.where(by_planner[:, None], command, own))
             keep = alive > 0
             # An ended episode stays as it ended (its steps no longer count).
@@ -179,18 +184,17 @@ def make_fit(cfg: RunConfig, optimizer: optax.GradientTransformation, loss_fn: C
     return jax.jit(fit)
 
 
-def imitate(cfg: RunConfig, run_dir: Path, make_evaluator: Callable,
+def imitate(cfg: RunConfig, run_dir: Path,
             should_stop: Callable[[], str | None] = lambda: None,
             log: Callable[[str], None] = print,
             make_head: Callable[[RunConfig, ViaPlanner], ImitationHead] = actor_head
             ) -> ImitationResult:
     """Run DAgger per ``cfg`` (``train.teacher`` 'via') into the new ``run_dir``.
 
-    ``make_evaluator(env, cfg)`` gives the jit'd held-out evaluation ``(params, normalizer)
-    -> summary`` (``training.run``'s, for DDPG's actor); ``should_stop()`` names a signal
-    that asks the run to stop after the round (None: go on); ``make_head`` the network and
-    its loss (checkpoints of another head than ``actor_head`` are not runs that ``eval.py``
-    reads).
+    ``should_stop()`` names a signal that asks the run to stop after the round (None: go
+    on); ``make_head`` the network, how it acts and its loss (checkpoints of another head
+    than ``actor_head`` are not runs that ``eval.py`` reads). Each round's held-out
+    evaluation runs ``head.act``, as training runs evaluate DDPG's actor.
     """
     tc = cfg.train
     env = make_env(cfg.env)
@@ -221,7 +225,8 @@ def imitate(cfg: RunConfig, run_dir: Path, make_evaluator: Callable,
     collect = make_collect(teacher, cfg, head).lower(params, normalizer, key, 1.0).compile()
     fit = make_fit(cfg, optimizer, head.loss_fn).lower(params, opt_state, normalizer, data_obs,
                                            data_label, 1, key).compile()
-    evaluator = make_evaluator(env, cfg).lower(params, normalizer).compile()
+    evaluator = held_out_evaluator(env, head.act, tc.eval_seed, tc.num_eval_targets).lower(
+        params, normalizer).compile()
     compile_seconds = time.time() - t0
     log(f"compiled the round's collection, fit and evaluation in {compile_seconds:.1f} s "
         f"({jax.default_backend()}, {tc.num_envs} episodes and {tc.imitation_updates} "
@@ -294,4 +299,5 @@ def imitate(cfg: RunConfig, run_dir: Path, make_evaluator: Callable,
     return ImitationResult(checkpoint=step_dir, env_steps=env_steps, summary=summary,
                            wall_seconds=time.time() - t0, compile_seconds=compile_seconds,
                            stopped_by=stopped_by,
-                           policy={"actor_params": params, "normalizer": normalizer}, **totals)
+                           policy={"actor_params": params, "normalizer": normalizer},
+                           head=head, **totals)

@@ -34,8 +34,7 @@ from mjx_ur5.checkpoints import (
 )
 from mjx_ur5.config import RunConfig
 from mjx_ur5.env.reach import make_env
-from mjx_ur5.env.targets import valid_target_set_keys
-from mjx_ur5.evaluation.rollout import rollout, summarize
+from mjx_ur5.evaluation.rollout import held_out_evaluator
 from mjx_ur5.jsonutil import clean_json
 from mjx_ur5.learner.agent import policy_fn
 from mjx_ur5.training.imitate import imitate
@@ -116,14 +115,12 @@ def _refuse_existing(run_dir: Path, resumable: bool) -> None:
 
 
 def make_evaluator(env, cfg: RunConfig):
-    """Jit'd ``(actor_params, normalizer) -> summary`` on the fixed held-out target set."""
-    keys = valid_target_set_keys(env, cfg.train.eval_seed, cfg.train.num_eval_targets)
-
-    def evaluate(actor_params, normalizer):
-        return summarize(rollout(env, policy_fn(cfg.learner, actor_params, normalizer,
-                                                env.action_size), keys))
-
-    return jax.jit(evaluate)
+    """Jit'd ``(actor_params, normalizer) -> summary`` of DDPG's actor on the fixed
+    held-out target set."""
+    return held_out_evaluator(
+        env, lambda params, normalizer, obs: policy_fn(cfg.learner, params, normalizer,
+                                                       env.action_size)(obs),
+        cfg.train.eval_seed, cfg.train.num_eval_targets)
 
 
 def _check_devices(saved: int, given: int) -> None:
@@ -170,7 +167,7 @@ def _imitate(cfg: RunConfig, log, stop: _StopSignals) -> TrainResult:
     run_dir.mkdir(parents=True, exist_ok=True)
     (run_dir / "config.json").write_text(cfg.dumps())
     t_start = time.time()
-    out = imitate(cfg, run_dir, make_evaluator, lambda: stop.name, log)
+    out = imitate(cfg, run_dir, lambda: stop.name, log)
     result = TrainResult(
         run_dir=run_dir, checkpoint=out.checkpoint, env_steps=out.env_steps,
         eval_success_rate=out.summary["success_rate"],
