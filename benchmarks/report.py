@@ -5,7 +5,8 @@
 
 Each results file names its benchmark (``"benchmark": "env_sps"``, or ``"kind": "ompl_sweep"``
 in the OMPL sweep's report); ``RENDERERS`` maps that name to a function ``document ->
-markdown``: env_sps, env_overhead, train_sps, time_to_success, peers and ompl_sweep. A new
+markdown``: env_sps, env_overhead, train_sps, compile_time, time_to_success, peers, ompl_sweep and
+race. A new
 benchmark adds its renderer there. Renderers leave out what an older file does not record. With
 ``--readme``, every block of a markdown file between
 
@@ -441,6 +442,39 @@ def render_compile_time(document: dict[str, Any]) -> str:
     ])
 
 
+def render_race(document: dict[str, Any]) -> str:
+    """Table of ``benchmarks/race.py``: seconds from process start to each threshold."""
+    results = document["trainers"]
+    keys = sorted({k for r in results for k in r.get("seconds_to", {})}, key=float)
+    rows = []
+    for r in results:
+        cells = []
+        for key in keys:
+            s, steps = r["seconds_to"].get(key), (r.get("env_steps_to") or {}).get(key)
+            cells.append("-" if s is None else
+                         f"{s:.1f} s" + (f" / {steps:,}" if steps is not None else ""))
+        rows.append([f"{r['name']} ({r['kind']})", r["seed"], seconds(r.get("startup_s")),
+                     seconds(r.get("compile_s")), *cells,
+                     count(r["env_steps_per_s"]) if r.get("env_steps_per_s") else "-",
+                     percent(r.get("final_success_rate")), r.get("stopped", "-")])
+    versions = document.get("versions") or {}
+    about = [f"{document['eval_targets']:,} held-out targets (seed {document['eval_seed']}), "
+             f"success by the '{document['criterion']}' rule",
+             f"a budget of {document['budget_s']:g} s per trainer",
+             "every time counts from the trainer's process start (imports, compilation and "
+             "evaluations included)"]
+    return "\n".join([
+        f"{document['device']}; " + ", ".join(f"{k} {v}" for k, v in versions.items()) +
+        f"; {document['date']}\n",
+        sentence(about) + "\n",
+        markdown_table(["trainer", "seed", "start-up s", "compile s",
+                        *[f"{float(k):.0%} at (s / env steps)" for k in keys],
+                        "env steps/s", "final success", "stopped by"], rows,
+                       align="l" + "r" * (len(keys) + 6)),
+        *note(document),
+    ])
+
+
 RENDERERS: dict[str, Callable[[dict[str, Any]], str]] = {
     "env_sps": render_env_sps,
     "env_overhead": render_env_overhead,
@@ -449,6 +483,7 @@ RENDERERS: dict[str, Callable[[dict[str, Any]], str]] = {
     "time_to_success": render_time_to_success,
     "peers": render_peers,
     "ompl_sweep": render_ompl_sweep,
+    "race": render_race,
 }
 
 

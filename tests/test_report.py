@@ -313,3 +313,30 @@ def test_run_labels_date_the_runs_that_share_a_device():
     assert plots.run_labels(docs) == ["CPU, 2026-12-14", "NVIDIA H200",
                                       "CPU, 2 cores, 2026-12-16"]
     assert plots.run_labels(docs[1:]) == ["NVIDIA H200", "CPU, 2 cores"]
+
+
+RACE = {"benchmark": "race", "device": "NVIDIA H200", "date": "2026-12-19",
+        "eval_targets": 1000, "eval_seed": 1000, "criterion": "pose", "budget_s": 110.0,
+        "versions": {"jax": "0.11.2"}, "trainers": [
+            {"name": "td3", "kind": "ours", "seed": 0, "startup_s": 55.3, "compile_s": 44.8,
+             "seconds_to": {"0.9": 67.38, "0.95": 73.39, "0.99": 95.5},
+             "env_steps_to": {"0.9": 9830400, "0.95": 17694720, "0.99": 39321600},
+             "env_steps_per_s": 979766.2, "final_success_rate": 0.99, "stopped": "success"},
+            {"name": "sac", "kind": "brax", "seed": 1, "startup_s": 35.4, "compile_s": None,
+             "seconds_to": {"0.9": None, "0.95": None, "0.99": None},
+             "env_steps_to": {"0.9": None, "0.95": None, "0.99": None},
+             "env_steps_per_s": 191582.8, "final_success_rate": 0.002,
+             "stopped": "budget"}]}
+
+
+def test_race_table(tmp_path):
+    path = tmp_path / "race.json"
+    path.write_text(json.dumps(RACE))
+    text = report.render(path)
+    assert row_of(text, "td3 (ours)") == [
+        "td3 (ours)", "0", "55", "45", "67.4 s / 9,830,400", "73.4 s / 17,694,720",
+        "95.5 s / 39,321,600", "979,766", "99.0%", "success"]
+    assert row_of(text, "sac (brax)")[3:7] == ["-", "-", "-", "-"]
+    assert text.startswith("NVIDIA H200; jax 0.11.2; 2026-12-19")
+    assert "1,000 held-out targets (seed 1000), success by the 'pose' rule" in text
+    assert "a budget of 110 s per trainer" in text
