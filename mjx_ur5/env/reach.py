@@ -23,15 +23,14 @@ the table is checked after every physics substep, a collision (clearance below
 (``collision_reward``), and every reset draws its target (and a randomised scene its boxes)
 until the start pose is clear and the target has a clear tool-down IK pose in range
 (``info['target_valid']`` is 0 for the rare reset where no draw passed; ``info['goal_q']``
-and ``info['goal_clearance']`` are that IK pose's actuated angles and its clearance). Success
-follows
-``EnvConfig.success_rule``: 'pose' needs arrival (d_c < r_ah) with the tool within o_th of
-straight down at the same step, 'arrive' arrival alone; success terminates the episode and
-earns r_a. ``state.metrics`` reports both ``arrived`` and ``pose_success`` whatever the
-rule. Joint angles stay inside the allowable ranges by construction: the servo targets are
-kept in range and rate-limited, and after each control step an angle that the servo carried
-past a bound is put back on it with its outward velocity removed (an ideal hard stop). How
-often that stop acts is counted in ``metrics['limit_stops']``.
+and ``info['goal_clearance']`` are that IK pose's actuated angles and its clearance).
+Success follows ``EnvConfig.success_rule``: 'pose' needs arrival (d_c < r_ah) with the tool
+within o_th of straight down at the same step, 'arrive' arrival alone; success terminates
+the episode and earns r_a. ``state.metrics`` reports both ``arrived`` and ``pose_success``
+whatever the rule. Joint angles stay inside the allowable ranges by construction: the servo
+targets are kept in range and rate-limited, and after each control step an angle that the
+servo carried past a bound is put back on it with its outward velocity removed (an ideal
+hard stop). How often that stop acts is counted in ``metrics['limit_stops']``.
 """
 
 from __future__ import annotations
