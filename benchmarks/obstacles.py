@@ -156,7 +156,7 @@ def policy_row(run_dir: Path, scene: str, seed: int, num_targets: int,
         raise SystemExit(f"error: {run_dir} was trained on {policy.config.env.scene!r}, "
                          f"not {scene!r}")
     cfg = policy.config.env
-    if shield_margin and cfg.action_mode != "absolute":
+    if shield_margin and cfg.action_mode not in ("absolute", "residual"):
         return None
     # A run trained behind the shield is judged behind its own margin.
     env = make_env(cfg.replace(shield_margin=shield_margin or cfg.shield_margin))
@@ -282,8 +282,8 @@ def main(argv: list[str] | None = None) -> int:
         for margin in run_margins if run_dir is not None else []:
             row = policy_row(run_dir, scene, args.seed, args.num_targets, margin)
             if row is None:
-                print(f"[obstacles] {run_dir}: the shield needs the 'absolute' action mode; "
-                      "no shielded row", flush=True)
+                print(f"[obstacles] {run_dir}: the shield needs the 'absolute' or "
+                      "'residual' action mode; no shielded row", flush=True)
             else:
                 rows.append(row)
         if scene not in direct_rows:

@@ -77,22 +77,28 @@ def _clearances(env):
     return _CLEARANCES[id(env)]
 
 
-def test_clear_steps_pass_and_blocked_steps_are_cut(pillar, vstep):
+@pytest.mark.parametrize("mode", ["absolute", "residual"])
+def test_clear_steps_pass_and_blocked_steps_are_cut(mode, pillar, vstep):
     """For random actions from random poses: where the step's whole segment (checked here
     at 57 poses, a superset of the shield's 8, and as far past the target) keeps the margin,
     the shield sets the very target the action would; otherwise the target it sets keeps the
-    margin at the shield's poses, or it is the last target (the hold)."""
+    margin at the shield's poses, or it is the last target (the hold). In the residual
+    mode every target is within residual_range of the goal here, so every hold is exact."""
     margin, overshoot = 0.03, 0.02
-    shield = Shield(pillar, margin=margin, overshoot=overshoot, samples=8)
-    states, actions = _states_and_actions(pillar)
-    wanted = np.asarray(vstep(states, actions).info["joint_target"])
-    got = np.asarray(vstep(states, jax.jit(jax.vmap(shield.filter))(states, actions))
+    env = pillar if mode == "absolute" else make_env(scene="pillar.xml",
+                                                     action_mode="residual",
+                                                     residual_range=10.0)
+    step = vstep if mode == "absolute" else jax.jit(jax.vmap(env.step))
+    shield = Shield(env, margin=margin, overshoot=overshoot, samples=8)
+    states, actions = _states_and_actions(env)
+    wanted = np.asarray(step(states, actions).info["joint_target"])
+    got = np.asarray(step(states, jax.jit(jax.vmap(shield.filter))(states, actions))
                      .info["joint_target"])
     last = np.asarray(states.info["joint_target"])
     passed = cut = held = 0
     for i in range(actions.shape[0]):
         state = jax.tree.map(lambda x, i=i: x[i], states)
-        if _segment_clearance(pillar, state, wanted[i], 57, overshoot) >= margin + 1e-4:
+        if _segment_clearance(env, state, wanted[i], 57, overshoot) >= margin + 1e-4:
             np.testing.assert_allclose(got[i], wanted[i], atol=1e-5)
             passed += 1
         elif np.allclose(got[i], last[i], atol=1e-5):
@@ -100,7 +106,7 @@ def test_clear_steps_pass_and_blocked_steps_are_cut(pillar, vstep):
         else:
             # a step on fewer joints: the shield's own poses keep the margin
             assert not np.allclose(got[i], wanted[i], atol=1e-5)
-            assert _segment_clearance(pillar, state, got[i], 8, overshoot) >= margin - 1e-5
+            assert _segment_clearance(env, state, got[i], 8, overshoot) >= margin - 1e-5
             cut += 1
     assert passed >= 4 and cut + held >= 4, (passed, cut, held)
 
@@ -134,6 +140,26 @@ def test_shield_leaves_far_episodes_alone(direct_runs):
                                plain.trajectory.joint_angles[:, far], atol=1e-4)
     np.testing.assert_array_equal(shielded.per_episode["pose_success"][far],
                                   plain.per_episode["pose_success"][far])
+
+
+def test_residual_shield_checks_the_targets_the_env_sets(pillar):
+    """Residual actions far from the goal: a joint the shield holds but cannot (its target
+    beyond residual_range of the goal) moves towards the goal; whatever the shield returns,
+    the env sets the target of one of its candidates, and a margin no pose keeps makes that
+    the hold's."""
+    env = make_env(scene="pillar.xml", action_mode="residual", residual_range=0.1)
+    shield = Shield(env, margin=5.0)
+    states, actions = _states_and_actions(env, count=8)
+    after = jax.jit(jax.vmap(env.step))(states, jax.jit(jax.vmap(shield.filter))(states,
+                                                                                 actions))
+    target = np.asarray(states.info["joint_target"])
+    goal = np.asarray(states.info["goal_q"])
+    low, high = np.asarray(env.cfg.allowable_low), np.asarray(env.cfg.allowable_high)
+    nearest = np.clip(np.clip(target, goal - 0.1, goal + 0.1), low, high)
+    s = env.max_joint_step
+    np.testing.assert_allclose(np.asarray(after.info["joint_target"]),
+                               target + np.clip(nearest - target, -s, s), atol=1e-5)
+    assert (np.abs(target - goal) > 0.1 + 1e-3).any()   # some holds are not exact
 
 
 def test_shield_needs_obstacles_and_absolute_actions(pillar):

@@ -12,6 +12,14 @@ the same step on fewer joints (every subset of the actuated joints) and takes th
 subset that keeps most of the step; if none is clear, it holds the last target, which the
 previous step checked.
 
+The candidates are actions: the given action on a subset of the joints and, on the others,
+the action that holds the joint's servo target. The shield checks the target the env will
+set for each. In the 'absolute' action mode that is exactly the step on fewer joints. In the
+'residual' mode (actions offset the goal's IK pose by up to ``residual_range``) a joint whose
+target lies farther than ``residual_range`` from the goal cannot be held: its hold action
+moves it towards the goal, and the forced hold of the last resort is not the checked last
+target. That happens only early in a long move.
+
 It changes only the action; the env, its reward and its collision check stay as they are, so
 an episode the shield cannot keep clear still ends as a collision, and ``evaluate`` with the
 dense C MuJoCo re-check judges shielded paths exactly as unshielded ones. The shield reads
@@ -43,9 +51,9 @@ class Shield(Wrapper):
         if not getattr(env, "has_obstacles", False):
             raise ValueError("the shield checks obstacles: the env's scene has none "
                              f"({env.cfg.scene!r})")
-        if env.cfg.action_mode != "absolute":
-            raise ValueError("the shield filters servo targets in the 'absolute' action mode, "
-                             f"not {env.cfg.action_mode!r}")
+        if env.cfg.action_mode not in ("absolute", "residual"):
+            raise ValueError("the shield filters servo targets in the 'absolute' or 'residual' "
+                             f"action mode, not {env.cfg.action_mode!r}")
         if not margin > 0 or not overshoot >= 0 or samples < 2:
             raise ValueError(f"need margin > 0, overshoot >= 0 and samples >= 2, got "
                              f"{margin}, {overshoot}, {samples}")
@@ -62,14 +70,33 @@ class Shield(Wrapper):
     def filter(self, state: State, action: jax.Array) -> jax.Array:
         """The action the shield lets through for ``action`` (n,) in ``state``."""
         env = self.env
+        cfg = env.cfg
         data = state.pipeline_state
         q = env.joint_angles(data)
         target = state.info["joint_target"]
-        goal = env.cfg.absolute_goal(jnp.clip(action, -1.0, 1.0))
-        step = jnp.clip(goal - target, -env.max_joint_step, env.max_joint_step)
-        # (M, n) candidate targets, the whole step first; all lie in the allowable box, as
-        # target and goal do.
-        candidates = target + self._masks * step
+        low = jnp.asarray(cfg.allowable_low, target.dtype)
+        high = jnp.asarray(cfg.allowable_high, target.dtype)
+
+        def goal_of(a):
+            """The joint angles the env aims its servos at for actions ``a`` (..., n)."""
+            a = jnp.clip(a, -1.0, 1.0)
+            if cfg.action_mode == "residual":
+                return jnp.clip(state.info["goal_q"] + a * cfg.residual_range, low, high)
+            return cfg.absolute_goal(a)
+
+        if cfg.action_mode == "residual":   # the action that holds each joint, or nearest
+            hold = jnp.clip((target - state.info["goal_q"]) / cfg.residual_range, -1.0, 1.0)
+        else:
+            hold = cfg.absolute_action(target)
+        action = jnp.clip(action, -1.0, 1.0)
+        step = jnp.clip(goal_of(action) - target, -env.max_joint_step, env.max_joint_step)
+        # (M, n) candidate actions: the given one on a subset of the joints, the hold on the
+        # rest, the whole action first; and the targets the env sets for them, which lie in
+        # the allowable box, as the last target and every goal do. The env maps each joint's
+        # action to its goal alone, so a moving joint's target is the given action's.
+        actions = self._masks * action + (1.0 - self._masks) * hold
+        candidates = target + jnp.clip(goal_of(actions) - target, -env.max_joint_step,
+                                       env.max_joint_step)
 
         def clear(cands):
             """(C,) whether each of ``cands`` (C, n) keeps the margin: poses from the present
@@ -89,11 +116,10 @@ class Shield(Wrapper):
             ok = clear(candidates).at[-1].set(True)
             # The clear candidate that keeps most of the step (the hold keeps none of it).
             kept = jnp.where(ok, self._masks @ jnp.square(step), -1.0)
-            return candidates[jnp.argmax(kept)]
+            return actions[jnp.argmax(kept)]
 
         # One check when the whole step is clear, as it mostly is (a policy on one arm calls
-        # this with no batch, where the branch is real); batched, both sides run.
-        chosen = jax.lax.cond(clear(candidates[:1])[0], lambda: candidates[0], fallback)
-        # The absolute action whose goal is the chosen target: within one rate-limited step
-        # of the last target, the env sets exactly it.
-        return env.cfg.absolute_action(chosen)
+        # this with no batch, where the branch is real); batched, both sides run. The
+        # action returned sets the chosen target: within one rate-limited step of the last
+        # target, the env sets exactly its goal.
+        return jax.lax.cond(clear(candidates[:1])[0], lambda: actions[0], fallback)
