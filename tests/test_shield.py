@@ -142,24 +142,34 @@ def test_shield_leaves_far_episodes_alone(direct_runs):
                                   plain.per_episode["pose_success"][far])
 
 
-def test_residual_shield_checks_the_targets_the_env_sets(pillar):
-    """Residual actions far from the goal: a joint the shield holds but cannot (its target
-    beyond residual_range of the goal) moves towards the goal; whatever the shield returns,
-    the env sets the target of one of its candidates, and a margin no pose keeps makes that
-    the hold's."""
-    env = make_env(scene="pillar.xml", action_mode="residual", residual_range=0.1)
-    shield = Shield(env, margin=5.0)
+def test_residual_shield_takes_the_clearest_step_where_it_cannot_hold(pillar):
+    """Residual actions with a margin no pose keeps: where every joint's target is within
+    residual_range of the goal the shield holds it exactly; where one is not (it cannot be
+    held), the shield sets the target, among its candidates (the action on a subset of the
+    joints, the nearest hold on the rest), whose segment has the most clearance."""
+    r = 0.1
+    env = make_env(scene="pillar.xml", action_mode="residual", residual_range=r)
+    shield = Shield(env, margin=5.0, samples=8)
     states, actions = _states_and_actions(env, count=8)
-    after = jax.jit(jax.vmap(env.step))(states, jax.jit(jax.vmap(shield.filter))(states,
-                                                                                 actions))
+    step = jax.jit(jax.vmap(env.step))
+    after = step(states, jax.jit(jax.vmap(shield.filter))(states, actions))
+    got = np.asarray(after.info["joint_target"])
     target = np.asarray(states.info["joint_target"])
     goal = np.asarray(states.info["goal_q"])
-    low, high = np.asarray(env.cfg.allowable_low), np.asarray(env.cfg.allowable_high)
-    nearest = np.clip(np.clip(target, goal - 0.1, goal + 0.1), low, high)
-    s = env.max_joint_step
-    np.testing.assert_allclose(np.asarray(after.info["joint_target"]),
-                               target + np.clip(nearest - target, -s, s), atol=1e-5)
-    assert (np.abs(target - goal) > 0.1 + 1e-3).any()   # some holds are not exact
+    hold = np.clip((target - goal) / r, -1.0, 1.0)
+    masks = np.asarray(shield._masks)
+    exact = np.abs(target - goal).max(axis=1) <= r
+    assert (~exact).any()
+    for i in range(len(target)):
+        if exact[i]:
+            np.testing.assert_allclose(got[i], target[i], atol=1e-5)
+            continue
+        cands = masks * np.asarray(actions[i]) + (1.0 - masks) * hold[i]
+        state = jax.tree.map(lambda x, i=i: x[i], states)
+        batch = jax.tree.map(lambda x: np.repeat(np.asarray(x)[None], len(masks), 0), state)
+        sets = np.asarray(step(batch, cands).info["joint_target"])
+        dist = [_segment_clearance(env, state, t, 8, shield.overshoot) for t in sets]
+        np.testing.assert_allclose(got[i], sets[int(np.argmax(dist))], atol=1e-5)
 
 
 def test_shield_needs_obstacles_and_absolute_actions(pillar):

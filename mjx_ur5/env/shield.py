@@ -17,8 +17,8 @@ the action that holds the joint's servo target. The shield checks the target the
 set for each. In the 'absolute' action mode that is exactly the step on fewer joints. In the
 'residual' mode (actions offset the goal's IK pose by up to ``residual_range``) a joint whose
 target lies farther than ``residual_range`` from the goal cannot be held: its hold action
-moves it towards the goal, and the forced hold of the last resort is not the checked last
-target. That happens only early in a long move.
+moves it towards the goal. Where no candidate is clear and the hold is not exact, the shield
+takes the candidate with the most clearance. That happens only early in a long move.
 
 It changes only the action; the env, its reward and its collision check stay as they are, so
 an episode the shield cannot keep clear still ends as a collision, and ``evaluate`` with the
@@ -98,9 +98,9 @@ class Shield(Wrapper):
         candidates = target + jnp.clip(goal_of(actions) - target, -env.max_joint_step,
                                        env.max_joint_step)
 
-        def clear(cands):
-            """(C,) whether each of ``cands`` (C, n) keeps the margin: poses from the present
-            angles to it, and one past it."""
+        def least(cands):
+            """(C,) the least clearance of each of ``cands`` (C, n): over poses from the
+            present angles to it, and one past it."""
             ahead = cands - q
             reach = jnp.maximum(jnp.abs(ahead).max(axis=-1, keepdims=True), self.overshoot)
             past = cands + self.overshoot * ahead / reach
@@ -109,17 +109,23 @@ class Shield(Wrapper):
             full = jnp.broadcast_to(data.qpos, (*poses.shape[:2], data.qpos.shape[0]))
             full = full.at[..., env.actuated_qpos_index].set(poses)
             boxes = state.info["obstacles"]
-            dist = jax.vmap(jax.vmap(lambda p: env.clearance(p, boxes)))(full)
-            return (dist >= self.margin).all(axis=1)
+            return jax.vmap(jax.vmap(lambda p: env.clearance(p, boxes)))(full).min(axis=1)
+
+        # Whether the hold sets the last target exactly (always, in the absolute mode).
+        exact_hold = jnp.all(jnp.abs(candidates[-1] - target) <= 1e-6)
 
         def fallback():
-            ok = clear(candidates).at[-1].set(True)
-            # The clear candidate that keeps most of the step (the hold keeps none of it).
+            dist = least(candidates)
+            # An exact hold is safe: the previous step checked its target.
+            ok = (dist >= self.margin).at[-1].set((dist[-1] >= self.margin) | exact_hold)
+            # The clear candidate that keeps most of the step (the hold keeps none of it);
+            # where none is clear, the one with the most clearance.
             kept = jnp.where(ok, self._masks @ jnp.square(step), -1.0)
-            return actions[jnp.argmax(kept)]
+            return actions[jnp.where(ok.any(), jnp.argmax(kept), jnp.argmax(dist))]
 
         # One check when the whole step is clear, as it mostly is (a policy on one arm calls
         # this with no batch, where the branch is real); batched, both sides run. The
         # action returned sets the chosen target: within one rate-limited step of the last
         # target, the env sets exactly its goal.
-        return jax.lax.cond(clear(candidates[:1])[0], lambda: actions[0], fallback)
+        return jax.lax.cond(least(candidates[:1])[0] >= self.margin, lambda: actions[0],
+                            fallback)
