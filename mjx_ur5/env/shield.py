@@ -111,8 +111,9 @@ class Shield(Wrapper):
             boxes = state.info["obstacles"]
             return jax.vmap(jax.vmap(lambda p: env.clearance(p, boxes)))(full).min(axis=1)
 
-        # Whether the hold sets the last target exactly (always, in the absolute mode).
-        exact_hold = jnp.all(jnp.abs(candidates[-1] - target) <= 1e-6)
+        # Whether the hold sets the last target (always, in the absolute mode, up to the
+        # float32 rounding of the action's round trip, far below 1e-4 rad).
+        exact_hold = jnp.all(jnp.abs(candidates[-1] - target) <= 1e-4)
 
         def fallback():
             dist = least(candidates)
