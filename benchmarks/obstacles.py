@@ -59,6 +59,7 @@ from mjx_ur5.baselines.via import MARGIN as VIA_MARGIN  # noqa: E402
 from mjx_ur5.baselines.via import NAME as VIA  # noqa: E402
 from mjx_ur5.baselines.via import ViaPlanner, via_actor  # noqa: E402
 from mjx_ur5.env import AutoResetVmap, default_reset_slots, make_env  # noqa: E402
+from mjx_ur5.env.shield import ACTION_MODES as SHIELD_MODES  # noqa: E402
 from mjx_ur5.env.shield import Shield  # noqa: E402
 from mjx_ur5.evaluation.evaluate import checkpoint_actor, evaluate  # noqa: E402
 from mjx_ur5.evaluation.policy import load_policy  # noqa: E402
@@ -156,7 +157,7 @@ def policy_row(run_dir: Path, scene: str, seed: int, num_targets: int,
         raise SystemExit(f"error: {run_dir} was trained on {policy.config.env.scene!r}, "
                          f"not {scene!r}")
     cfg = policy.config.env
-    if shield_margin and cfg.action_mode not in ("absolute", "residual"):
+    if shield_margin and cfg.action_mode not in SHIELD_MODES:
         return None
     # A run trained behind the shield is judged behind its own margin.
     env = make_env(cfg.replace(shield_margin=shield_margin or cfg.shield_margin))

@@ -39,6 +39,7 @@ from brax.envs.base import Env, State, Wrapper
 MARGIN = 0.01  # m: clearance the shield keeps along each step's segment
 OVERSHOOT = 0.02  # rad: how far past the target the segment runs (largest joint)
 SAMPLES = 8  # poses checked from the present pose to the target, both included
+ACTION_MODES = ("absolute", "residual")  # the modes whose actions set servo targets directly
 
 
 class Shield(Wrapper):
@@ -51,7 +52,7 @@ class Shield(Wrapper):
         if not getattr(env, "has_obstacles", False):
             raise ValueError("the shield checks obstacles: the env's scene has none "
                              f"({env.cfg.scene!r})")
-        if env.cfg.action_mode not in ("absolute", "residual"):
+        if env.cfg.action_mode not in ACTION_MODES:
             raise ValueError("the shield filters servo targets in the 'absolute' or 'residual' "
                              f"action mode, not {env.cfg.action_mode!r}")
         if not margin > 0 or not overshoot >= 0 or samples < 2:
