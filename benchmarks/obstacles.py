@@ -283,8 +283,8 @@ def main(argv: list[str] | None = None) -> int:
         for margin in run_margins if run_dir is not None else []:
             row = policy_row(run_dir, scene, args.seed, args.num_targets, margin)
             if row is None:
-                print(f"[obstacles] {run_dir}: the shield needs the 'absolute' or "
-                      "'residual' action mode; no shielded row", flush=True)
+                print(f"[obstacles] {run_dir}: the shield needs an action mode of "
+                      f"{SHIELD_MODES}; no shielded row", flush=True)
             else:
                 rows.append(row)
         if scene not in direct_rows:

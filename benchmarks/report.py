@@ -5,10 +5,9 @@
 
 Each results file names its benchmark (``"benchmark": "env_sps"``, or ``"kind": "ompl_sweep"``
 in the OMPL sweep's report); ``RENDERERS`` maps that name to a function ``document ->
-markdown``: env_sps, env_overhead, train_sps, compile_time, time_to_success, peers, ompl_sweep and
-race. A new
-benchmark adds its renderer there. Renderers leave out what an older file does not record. With
-``--readme``, every block of a markdown file between
+markdown``: env_sps, env_overhead, train_sps, compile_time, time_to_success, peers,
+ompl_sweep and race. A new benchmark adds its renderer there. Renderers leave out what an
+older file does not record. With ``--readme``, every block of a markdown file between
 
     <!-- report: ../benchmarks/results/NAME.json -->
     <!-- /report -->
@@ -468,8 +467,8 @@ def render_race(document: dict[str, Any]) -> str:
         f"; {document['date']}\n",
         sentence(about) + "\n",
         markdown_table(["trainer", "seed", "start-up s", "compile s",
-                        *[f"{float(k):.0%} at (s / env steps)" for k in keys],
-                        "env steps/s", "final success", "stopped by"], rows,
+                        *threshold_header(keys), "env steps/s", "final success",
+                        "stopped by"], rows,
                        align="l" + "r" * (len(keys) + 6)),
         *note(document),
     ])
