@@ -430,8 +430,9 @@ def render_compile_time(document: dict[str, Any]) -> str:
     return "\n".join([
         run_line(document) + "\n",
         f"Start-up in seconds, a fresh process per flag set ({shape}), each phase timed apart; "
-        f"start-up = the three lowerings + the largest of the three compiles (train.py "
-        f"compiles the evaluator and the initial state beside the iteration). Rates after "
+        f"start-up = the lowerings + the largest of the compiles train.py runs beside the "
+        f"iteration (the initial state's, and the evaluator's unless --no-evaluator-first "
+        f"puts it after the iteration), as if they overlapped perfectly. Rates after "
         f"compilation.\n",
         markdown_table(["XLA_FLAGS", "start-up s", "init lower s", "init compile + run s",
                         "iteration lower s", "iteration compile s", "eval lower s",

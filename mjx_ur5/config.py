@@ -61,6 +61,13 @@ class TrainConfig:
     """Evaluate on the held-out targets every this many env steps (and at the end)."""
     num_eval_targets: int = 100
     """Size of the held-out target set used during training."""
+    evaluator_first: bool = True
+    """Compile the held-out evaluator beside the training iteration, before the first
+    iteration, so that every scheduled evaluation runs. --no-evaluator-first: start training
+    as soon as the iteration and the initial state are ready, compile the evaluator after
+    them, beside training, and skip the evaluations that fall due before it is ready (the
+    final one waits for it); the compiles then do not share the host's cores, and on a GPU
+    the evaluator's compile overlaps training."""
     eval_seed: int = 1000
     """Seed of the held-out target set (eval.py and the OMPL sweep use the same function)."""
     checkpoint_every: int = 500_000
@@ -237,7 +244,7 @@ GPU_DEFAULTS: dict[str, dict[str, Any]] = {
               "total_env_steps": 100_000_000, "num_eval_targets": 1000,
               "eval_every": 2_000_000, "checkpoint_every": 20_000_000,
               "exploration_noise": 0.02, "exploration_noise_max": 0.4, "policy_average": 0.2,
-              "devices": 0},
+              "devices": 0, "evaluator_first": False},
     "learner": {},
 }
 # Algorithm 1 as the paper states it: one env, one update of batch 512 after every env step,
