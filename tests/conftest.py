@@ -7,11 +7,21 @@ the same shapes, and the batched rollouts that several tests inspect are run onc
 
 from __future__ import annotations
 
+import atexit
 import os
+import shutil
+import tempfile
 
 # train.py and eval.py keep a persistent compilation cache under ~/.cache by default; the tests
 # leave the user's home alone (test_training shares its own cache with its subprocesses).
 os.environ.setdefault("MJX_UR5_COMPILE_CACHE", "")
+# One persistent XLA cache for the session and the processes it starts, removed at its end:
+# tests that build the same env or benchmark apart from one another (and in subprocesses)
+# compile the same programs, which XLA then compiles once. Set before JAX reads it on import;
+# the race and compile-time benchmarks take it out of their workers' environment themselves.
+if not os.environ.get("JAX_COMPILATION_CACHE_DIR"):
+    os.environ["JAX_COMPILATION_CACHE_DIR"] = tempfile.mkdtemp(prefix="mjx-ur5-tests-xla-")
+    atexit.register(shutil.rmtree, os.environ["JAX_COMPILATION_CACHE_DIR"], True)
 
 import jax  # noqa: E402
 import numpy as np
