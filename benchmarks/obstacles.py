@@ -244,6 +244,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--workers", type=int, default=0, help="OMPL processes (0: one per core)")
     p.add_argument("--sps-envs", type=int, default=256,
                    help="envs of the env steps/s comparison (0 skips it)")
+    p.add_argument("--rates-only", action="store_true",
+                   help="measure only the env steps/s comparison (--sps-envs), no rows")
     p.add_argument("--via-planner", action=argparse.BooleanOptionalAction, default=True,
                    help="add a row for the via-pose planner (mjx_ur5/baselines/via.py)")
     p.add_argument("--via-margin", type=float, default=VIA_MARGIN, metavar="M",
@@ -254,6 +256,8 @@ def main(argv: list[str] | None = None) -> int:
     args = p.parse_args(argv)
     if any(m < 0 for m in args.shield):
         p.error(f"--shield margins must be >= 0 (a clearance in m), got {args.shield}")
+    if args.rates_only and not args.sps_envs:
+        p.error("--rates-only measures env steps/s: give --sps-envs a number of envs")
     if not args.via_margin > 0:
         p.error(f"--via-margin must be > 0 (a clearance in m), got {args.via_margin}")
     pairs = []
@@ -273,6 +277,9 @@ def main(argv: list[str] | None = None) -> int:
                 "date": datetime.date.today().isoformat(),
                 "versions": versions(TRAINING_PACKAGES), "seed": args.seed, "scenes": []}
     margins = list(dict.fromkeys(args.shield))
+    if args.rates_only:  # every scene's entry keeps its rates and no rows
+        pairs, margins = [(scene, None) for scene, _ in pairs], []
+        args.via_planner, args.planners = False, []
     direct_rows: dict[str, list[dict[str, Any]]] = {}  # one set per scene, however many runs
     via_rows: dict[str, dict[str, Any]] = {}
     for scene, run_dir in pairs:

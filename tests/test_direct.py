@@ -117,3 +117,27 @@ def test_residual_mode_is_refused_where_it_cannot_run(tmp_path):
                  allowable_low=(-3.0, -2.3, 0.0), allowable_high=(3.0, 0.0, 2.8),
                  home=(0.0, -1.5, 1.5), held_joints=("wrist_1", "wrist_2", "wrist_3"),
                  held_positions=(-1.5, -1.5, 0.0))
+
+
+def test_obstacles_benchmark_rates_only_writes_rates_and_no_rows(tmp_path, monkeypatch):
+    """--rates-only: each scene's entry holds its env steps/s against free space and no rows
+    (the rates themselves come from ``env_rates``, stood in for here: the ratio is what the
+    benchmark computes from them); without --sps-envs it is refused."""
+    asked = []
+
+    def rates(scenes, num_envs):
+        asked.append((scenes, num_envs))
+        return {"reach.xml": {"default": 1000.0, "reset_all": 1000.0},
+                "pillar.xml": {"default": 600.0, "reset_all": 300.0}}
+    monkeypatch.setattr(obstacles_benchmark, "env_rates", rates)
+    out = tmp_path / "rates.json"
+    assert obstacles_benchmark.main(["--json", str(out), "--scene", "pillar.xml",
+                                     "--rates-only", "--sps-envs", "32"]) == 0
+    assert asked == [(["reach.xml", "pillar.xml"], 32)]
+    (scene,) = json.loads(out.read_text())["scenes"]
+    assert scene["rows"] == [] and scene["sps_envs"] == 32
+    assert scene["env_steps_per_s"] == 600.0 and scene["env_steps_per_s_reset_all"] == 300.0
+    assert scene["sps_ratio"] == pytest.approx(0.6)
+    with pytest.raises(SystemExit):
+        obstacles_benchmark.main(["--json", str(out), "--scene", "pillar.xml", "--rates-only",
+                                  "--sps-envs", "0"])
