@@ -59,7 +59,6 @@ from mjx_ur5.baselines.via import MARGIN as VIA_MARGIN  # noqa: E402
 from mjx_ur5.baselines.via import NAME as VIA  # noqa: E402
 from mjx_ur5.baselines.via import ViaPlanner, via_actor  # noqa: E402
 from mjx_ur5.env import AutoResetVmap, default_reset_slots, make_env  # noqa: E402
-from mjx_ur5.env.shield import ACTION_MODES as SHIELD_MODES  # noqa: E402
 from mjx_ur5.env.shield import Shield  # noqa: E402
 from mjx_ur5.evaluation.evaluate import checkpoint_actor, evaluate  # noqa: E402
 from mjx_ur5.evaluation.policy import load_policy  # noqa: E402
@@ -114,8 +113,9 @@ def action_latency(act, params, obs_size: int, calls: int = 200) -> float:
 
 
 def shield_latency(shield: Shield, calls: int = 200) -> float:
-    """Seconds per step of ``shield``'s filter on one episode's state (jit'd, warmed up)."""
-    return _seconds_per_call(shield.filter, shield.reset(jax.random.PRNGKey(0)),
+    """Seconds per step of ``shield``'s choice of targets on one episode's state (jit'd,
+    warmed up)."""
+    return _seconds_per_call(shield.target, shield.reset(jax.random.PRNGKey(0)),
                              jnp.zeros(shield.action_size, jnp.float32), calls=calls)
 
 
@@ -149,16 +149,14 @@ def actor_row(env, act, params, seed: int, num_targets: int) -> dict[str, Any]:
 
 
 def policy_row(run_dir: Path, scene: str, seed: int, num_targets: int,
-               shield_margin: float = 0.0) -> dict[str, Any] | None:
-    """The run's policy on the held-out set; None for a shielded row of a run whose action
-    mode the shield cannot filter."""
+               shield_margin: float = 0.0) -> dict[str, Any]:
+    """The run's policy on the held-out set, behind the shield of ``shield_margin`` (0: its
+    own env's setting)."""
     policy = load_policy(run_dir)
     if Path(policy.config.env.scene).name != Path(scene).name:
         raise SystemExit(f"error: {run_dir} was trained on {policy.config.env.scene!r}, "
                          f"not {scene!r}")
     cfg = policy.config.env
-    if shield_margin and cfg.action_mode not in SHIELD_MODES:
-        return None
     # A run trained behind the shield is judged behind its own margin.
     env = make_env(cfg.replace(shield_margin=shield_margin or cfg.shield_margin))
     act, params = checkpoint_actor(policy)
@@ -288,12 +286,7 @@ def main(argv: list[str] | None = None) -> int:
         # A run trained behind the shield keeps it in its env config: judged once, so.
         run_margins = [0.0] if run_dir is not None and _trained_shield(run_dir) else margins
         for margin in run_margins if run_dir is not None else []:
-            row = policy_row(run_dir, scene, args.seed, args.num_targets, margin)
-            if row is None:
-                print(f"[obstacles] {run_dir}: the shield needs an action mode of "
-                      f"{SHIELD_MODES}; no shielded row", flush=True)
-            else:
-                rows.append(row)
+            rows.append(policy_row(run_dir, scene, args.seed, args.num_targets, margin))
         if scene not in direct_rows:
             direct_rows[scene] = [direct_row(scene, args.seed, args.num_targets, margin)
                                   for margin in margins]

@@ -77,47 +77,76 @@ def _clearances(env):
     return _CLEARANCES[id(env)]
 
 
-@pytest.mark.parametrize("mode", ["absolute", "residual"])
+MODES = {"absolute": {}, "residual": {"action_mode": "residual", "residual_range": 0.1},
+         "delta": {"action_mode": "delta"}}
+
+
+def _mode_env(pillar, mode):
+    return pillar if mode == "absolute" else make_env(scene="pillar.xml", **MODES[mode])
+
+
+@pytest.mark.parametrize("mode", list(MODES))
 def test_clear_steps_pass_and_blocked_steps_are_cut(mode, pillar, vstep):
     """For random actions from random poses: where the step's whole segment (checked here
-    at 57 poses, a superset of the shield's 8, and as far past the target) keeps the margin,
-    the shield sets the very target the action would; otherwise the target it sets keeps the
-    margin at the shield's poses, or it is the last target (the hold). In the residual
-    mode every target is within residual_range of the goal here, so every hold is exact."""
+    at 57 poses, a superset of the shield's 8, and as far past the targets) keeps the
+    margin, the shield lets through the very targets the action sets; otherwise the targets
+    it lets through keep the margin at the shield's poses, or they are the last ones (the
+    hold). In every action mode, the residual one with targets beyond residual_range of the
+    goal included."""
     margin, overshoot = 0.03, 0.02
-    env = pillar if mode == "absolute" else make_env(scene="pillar.xml",
-                                                     action_mode="residual",
-                                                     residual_range=10.0)
-    step = vstep if mode == "absolute" else jax.jit(jax.vmap(env.step))
+    env = _mode_env(pillar, mode)
     shield = Shield(env, margin=margin, overshoot=overshoot, samples=8)
     states, actions = _states_and_actions(env)
-    wanted = np.asarray(step(states, actions).info["joint_target"])
-    got = np.asarray(step(states, jax.jit(jax.vmap(shield.filter))(states, actions))
-                     .info["joint_target"])
+    wanted = np.asarray(jax.vmap(env.servo_target)(states, actions))
+    got = np.asarray(jax.jit(jax.vmap(shield.target))(states, actions))
     last = np.asarray(states.info["joint_target"])
+    if mode == "absolute":  # the env's own step sets the targets servo_target gives
+        np.testing.assert_allclose(np.asarray(vstep(states, actions).info["joint_target"]),
+                                   wanted, atol=1e-6)
     passed = cut = held = 0
     for i in range(actions.shape[0]):
         state = jax.tree.map(lambda x, i=i: x[i], states)
         if _segment_clearance(env, state, wanted[i], 57, overshoot) >= margin + 1e-4:
-            np.testing.assert_allclose(got[i], wanted[i], atol=1e-5)
+            np.testing.assert_allclose(got[i], wanted[i], atol=1e-6)
             passed += 1
-        elif np.allclose(got[i], last[i], atol=1e-5):
+        elif np.array_equal(got[i], last[i]):
             held += 1
         else:
-            # a step on fewer joints: the shield's own poses keep the margin
-            assert not np.allclose(got[i], wanted[i], atol=1e-5)
+            # a step on fewer joints: each joint keeps its wanted or its last target, and
+            # the shield's own poses keep the margin
+            assert not np.allclose(got[i], wanted[i], atol=1e-6)
+            assert np.all((got[i] == wanted[i]) | (got[i] == last[i]))
             assert _segment_clearance(env, state, got[i], 8, overshoot) >= margin - 1e-5
             cut += 1
     assert passed >= 4 and cut + held >= 4, (passed, cut, held)
 
 
-def test_nothing_clear_means_hold(pillar, vstep):
-    """With a margin no pose can keep, every action becomes the last target."""
-    shield = Shield(pillar, margin=5.0)
-    states, actions = _states_and_actions(pillar)
-    after = vstep(states, jax.jit(jax.vmap(shield.filter))(states, actions))
-    np.testing.assert_allclose(np.asarray(after.info["joint_target"]),
-                               np.asarray(states.info["joint_target"]), atol=1e-5)
+@pytest.mark.parametrize("mode", ["absolute", "residual"])
+def test_nothing_clear_means_an_exact_hold(mode, pillar):
+    """With a margin no pose can keep, the shield holds the last targets exactly, in the
+    residual mode too, where most of these targets lie beyond residual_range of the goal
+    (so that no action could hold them)."""
+    env = _mode_env(pillar, mode)
+    shield = Shield(env, margin=5.0)
+    states, actions = _states_and_actions(env)
+    last = np.asarray(states.info["joint_target"])
+    if mode == "residual":
+        far = np.abs(last - np.asarray(states.info["goal_q"])).max(axis=1) > 0.1
+        assert far.sum() >= len(far) // 2
+    got = np.asarray(jax.jit(jax.vmap(shield.target))(states, actions))
+    np.testing.assert_array_equal(got, last)
+
+
+def test_shield_steps_the_env_to_the_targets_it_picks(pillar):
+    """``Shield.step`` steps the env to the targets ``target`` picks: they are the servo
+    targets it leaves in the state, where some of them differ from the action's own."""
+    shield = Shield(pillar, margin=0.03)
+    states, actions = _states_and_actions(pillar, count=8)
+    picked = np.asarray(jax.jit(jax.vmap(shield.target))(states, actions))
+    wanted = np.asarray(jax.vmap(pillar.servo_target)(states, actions))
+    assert not np.allclose(picked, wanted)
+    after = jax.jit(jax.vmap(shield.step))(states, actions)
+    np.testing.assert_array_equal(np.asarray(after.info["joint_target"]), picked)
 
 
 def test_shield_removes_the_direct_moves_collisions(direct_runs):
@@ -142,41 +171,11 @@ def test_shield_leaves_far_episodes_alone(direct_runs):
                                   plain.per_episode["pose_success"][far])
 
 
-def test_residual_shield_takes_the_clearest_step_where_it_cannot_hold(pillar):
-    """Residual actions with a margin no pose keeps: where every joint's target is within
-    residual_range of the goal the shield holds it exactly; where one is not (it cannot be
-    held), the shield sets the target, among its candidates (the action on a subset of the
-    joints, the nearest hold on the rest), whose segment has the most clearance."""
-    r = 0.1
-    env = make_env(scene="pillar.xml", action_mode="residual", residual_range=r)
-    shield = Shield(env, margin=5.0, samples=8)
-    states, actions = _states_and_actions(env, count=8)
-    step = jax.jit(jax.vmap(env.step))
-    after = step(states, jax.jit(jax.vmap(shield.filter))(states, actions))
-    got = np.asarray(after.info["joint_target"])
-    target = np.asarray(states.info["joint_target"])
-    goal = np.asarray(states.info["goal_q"])
-    hold = np.clip((target - goal) / r, -1.0, 1.0)
-    masks = np.asarray(shield._masks)
-    exact = np.abs(target - goal).max(axis=1) <= r
-    assert (~exact).any()
-    for i in range(len(target)):
-        if exact[i]:
-            np.testing.assert_allclose(got[i], target[i], atol=1e-5)
-            continue
-        cands = masks * np.asarray(actions[i]) + (1.0 - masks) * hold[i]
-        state = jax.tree.map(lambda x, i=i: x[i], states)
-        batch = jax.tree.map(lambda x: np.repeat(np.asarray(x)[None], len(masks), 0), state)
-        sets = np.asarray(step(batch, cands).info["joint_target"])
-        dist = [_segment_clearance(env, state, t, 8, shield.overshoot) for t in sets]
-        np.testing.assert_allclose(got[i], sets[int(np.argmax(dist))], atol=1e-5)
-
-
-def test_shield_needs_obstacles_and_absolute_actions(pillar):
+def test_shield_needs_obstacles_and_the_env_itself(pillar):
     with pytest.raises(ValueError, match="obstacles"):
         Shield(make_env())
-    with pytest.raises(ValueError, match="absolute"):
-        Shield(make_env(scene="pillar.xml", action_mode="delta"))
+    with pytest.raises(ValueError, match="UR5Reach"):
+        Shield(Shield(pillar))
     with pytest.raises(ValueError, match="margin"):
         Shield(pillar, margin=0.0)
 

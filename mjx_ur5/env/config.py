@@ -120,7 +120,7 @@ class EnvConfig:
     shield_margin: float = 0.0
     """Put the safety shield (``env/shield.py``) between the actions and the servos, in
     training and evaluation alike: a servo step goes through only if its motion keeps this
-    clearance, m (0: no shield). Absolute and residual actions only."""
+    clearance, m (0: no shield). Any action mode."""
     obstacle_radius: tuple[float, float] = (0.3, 0.65)
     """Randomised scenes: range of a box's horizontal distance from the base axis."""
     obstacle_half_width: tuple[float, float] = (0.03, 0.08)

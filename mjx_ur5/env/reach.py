@@ -210,6 +210,12 @@ class UR5Reach(Env):
         if action.shape != (self.action_size,):
             raise ValueError(f"action must have shape ({self.action_size},) per environment, "
                              f"got {action.shape}; vmap the env for batches")
+        return self.step_to(state, self.servo_target(state, action))
+
+    def servo_target(self, state: State, action: jax.Array) -> jax.Array:
+        """The servo targets (n,) that ``action`` sets in ``state``: its goal in the action
+        mode, approached from the last targets by at most ``max_joint_step`` per joint. Each
+        joint's target depends on its own action alone."""
         cfg = self.cfg
         action = jnp.clip(action, -1.0, 1.0)
         joint_target = state.info["joint_target"]
@@ -221,8 +227,14 @@ class UR5Reach(Env):
         else:
             goal = jnp.clip(joint_target + action * self.max_joint_step, self._low, self._high)
         # Both ends lie in the (convex) allowable box, so the rate-limited target does too.
-        joint_target = joint_target + jnp.clip(goal - joint_target, -self.max_joint_step,
-                                               self.max_joint_step)
+        return joint_target + jnp.clip(goal - joint_target, -self.max_joint_step,
+                                       self.max_joint_step)
+
+    def step_to(self, state: State, joint_target: jax.Array) -> State:
+        """One control step towards the servo targets ``joint_target`` (n,), which must lie
+        in the allowable box within ``max_joint_step`` of the last ones, as every
+        ``servo_target`` does (the safety shield picks among such targets)."""
+        cfg = self.cfg
         data = state.pipeline_state.replace(ctrl=self._ctrl(state.pipeline_state.ctrl,
                                                             joint_target))
         if self.has_obstacles:

@@ -2,29 +2,27 @@
 
 A learned policy in an obstacle scene still collides now and then; a deployed arm has a
 collision checker anyway (the planner baseline uses one). ``Shield`` puts that checker in
-front of the servos. On every control step it takes the servo target the policy's action
-would set and checks the joint-space segment from the arm's present pose to that target, and
-``overshoot`` beyond it, against the scene's boxes and the table with the env's own capsule
+front of the servos. On every control step it takes the servo targets the policy's action
+would set and checks the joint-space segment from the arm's present pose to them, and
+``overshoot`` beyond, against the scene's boxes and the table with the env's own capsule
 distances (the servos lag their targets by up to a few tenths of a radian at top speed, so
-the arm is still on its way along that segment when later targets are set). The target goes
+the arm is still on its way along that segment when later targets are set). The targets go
 through only if the whole segment keeps ``margin`` of clearance. Otherwise the shield tries
-the same step on fewer joints (every subset of the actuated joints) and takes the clear
-subset that keeps most of the step; if none is clear, it holds the last target, which the
-previous step checked.
+the same step on fewer joints (every subset of the actuated joints, the others keeping their
+last targets) and takes the clear subset that keeps most of the step; if none is clear, it
+holds the last targets, which the previous step checked.
 
-The candidates are actions: the given action on a subset of the joints and, on the others,
-the action that holds the joint's servo target. The shield checks the target the env will
-set for each. In the 'absolute' action mode that is exactly the step on fewer joints. In the
-'residual' mode (actions offset the goal's IK pose by up to ``residual_range``) a joint whose
-target lies farther than ``residual_range`` from the goal cannot be held: its hold action
-moves it towards the goal. Where no candidate is clear and the hold is not exact, the shield
-takes the candidate with the most clearance. That happens only early in a long move.
+The shield chooses servo targets, not actions, and the env steps towards the chosen ones
+(``UR5Reach.step_to``). So it works in every action mode (the env maps each joint's action to
+that joint's target alone, so a step on fewer joints is the action on fewer joints), and its
+hold is exact even where no action could express it (a 'residual' action cannot hold a
+target farther than ``residual_range`` from the goal).
 
-It changes only the action; the env, its reward and its collision check stay as they are, so
-an episode the shield cannot keep clear still ends as a collision, and ``evaluate`` with the
-dense C MuJoCo re-check judges shielded paths exactly as unshielded ones. The shield reads
-the env's state (the servo targets and the episode's boxes), so it wraps the env rather than
-the policy: ``evaluate(Shield(env), act, params, ...)``.
+It changes only the targets; the env, its reward and its collision check stay as they are,
+so an episode the shield cannot keep clear still ends as a collision, and ``evaluate`` with
+the dense C MuJoCo re-check judges shielded paths exactly as unshielded ones. The shield
+reads the env's state (the servo targets and the episode's boxes), so it wraps the env rather
+than the policy: ``evaluate(Shield(env), act, params, ...)``.
 """
 
 from __future__ import annotations
@@ -39,12 +37,12 @@ from brax.envs.base import Env, State, Wrapper
 MARGIN = 0.01  # m: clearance the shield keeps along each step's segment
 OVERSHOOT = 0.02  # rad: how far past the target the segment runs (largest joint)
 SAMPLES = 8  # poses checked from the present pose to the target, both included
-ACTION_MODES = ("absolute", "residual")  # the modes whose actions set servo targets directly
 
 
 class Shield(Wrapper):
-    """``env`` (a ``UR5Reach``) with each step's action filtered to one whose servo motion
-    stays clear."""
+    """``env`` (a ``UR5Reach`` of an obstacle scene, not another wrapper: the shield steps it
+    with ``step_to``) with each step's servo targets filtered to ones whose motion stays
+    clear."""
 
     def __init__(self, env: Env, margin: float = MARGIN, overshoot: float = OVERSHOOT,
                  samples: int = SAMPLES):
@@ -52,9 +50,9 @@ class Shield(Wrapper):
         if not getattr(env, "has_obstacles", False):
             raise ValueError("the shield checks obstacles: the env's scene has none "
                              f"({env.cfg.scene!r})")
-        if env.cfg.action_mode not in ACTION_MODES:
-            raise ValueError("the shield filters servo targets in the 'absolute' or 'residual' "
-                             f"action mode, not {env.cfg.action_mode!r}")
+        if isinstance(env, Wrapper) or not hasattr(env, "step_to"):
+            raise ValueError(f"the shield wraps the env itself (a UR5Reach), not "
+                             f"{type(env).__name__}")
         if not margin > 0 or not overshoot >= 0 or samples < 2:
             raise ValueError(f"need margin > 0, overshoot >= 0 and samples >= 2, got "
                              f"{margin}, {overshoot}, {samples}")
@@ -66,38 +64,19 @@ class Shield(Wrapper):
         self._fractions = jnp.linspace(0.0, 1.0, samples)
 
     def step(self, state: State, action: jax.Array) -> State:
-        return self.env.step(state, self.filter(state, action))
+        return self.env.step_to(state, self.target(state, action))
 
-    def filter(self, state: State, action: jax.Array) -> jax.Array:
-        """The action the shield lets through for ``action`` (n,) in ``state``."""
+    def target(self, state: State, action: jax.Array) -> jax.Array:
+        """The servo targets (n,) the shield lets through for ``action`` (n,) in ``state``."""
         env = self.env
-        cfg = env.cfg
         data = state.pipeline_state
         q = env.joint_angles(data)
-        target = state.info["joint_target"]
-        low = jnp.asarray(cfg.allowable_low, target.dtype)
-        high = jnp.asarray(cfg.allowable_high, target.dtype)
-
-        def goal_of(a):
-            """The joint angles the env aims its servos at for actions ``a`` (..., n)."""
-            a = jnp.clip(a, -1.0, 1.0)
-            if cfg.action_mode == "residual":
-                return jnp.clip(state.info["goal_q"] + a * cfg.residual_range, low, high)
-            return cfg.absolute_goal(a)
-
-        if cfg.action_mode == "residual":   # the action that holds each joint, or nearest
-            hold = jnp.clip((target - state.info["goal_q"]) / cfg.residual_range, -1.0, 1.0)
-        else:
-            hold = cfg.absolute_action(target)
-        action = jnp.clip(action, -1.0, 1.0)
-        step = jnp.clip(goal_of(action) - target, -env.max_joint_step, env.max_joint_step)
-        # (M, n) candidate actions: the given one on a subset of the joints, the hold on the
-        # rest, the whole action first; and the targets the env sets for them, which lie in
-        # the allowable box, as the last target and every goal do. The env maps each joint's
-        # action to its goal alone, so a moving joint's target is the given action's.
-        actions = self._masks * action + (1.0 - self._masks) * hold
-        candidates = target + jnp.clip(goal_of(actions) - target, -env.max_joint_step,
-                                       env.max_joint_step)
+        last = state.info["joint_target"]
+        wanted = env.servo_target(state, action)
+        # (M, n) candidates: the wanted targets on a subset of the joints, the last ones on
+        # the rest, the whole step first and the hold last. All lie in the allowable box
+        # within one rate-limited step of the last targets, as step_to needs.
+        candidates = self._masks * wanted + (1.0 - self._masks) * last
 
         def least(cands):
             """(C,) the least clearance of each of ``cands`` (C, n): over poses from the
@@ -112,22 +91,15 @@ class Shield(Wrapper):
             boxes = state.info["obstacles"]
             return jax.vmap(jax.vmap(lambda p: env.clearance(p, boxes)))(full).min(axis=1)
 
-        # Whether the hold sets the last target (always, in the absolute mode, up to the
-        # float32 rounding of the action's round trip, far below 1e-4 rad).
-        exact_hold = jnp.all(jnp.abs(candidates[-1] - target) <= 1e-4)
-
         def fallback():
-            dist = least(candidates)
-            # An exact hold is safe: the previous step checked its target.
-            ok = (dist >= self.margin).at[-1].set((dist[-1] >= self.margin) | exact_hold)
-            # The clear candidate that keeps most of the step (the hold keeps none of it);
-            # where none is clear, the one with the most clearance.
-            kept = jnp.where(ok, self._masks @ jnp.square(step), -1.0)
-            return actions[jnp.where(ok.any(), jnp.argmax(kept), jnp.argmax(dist))]
+            # The clear candidate that keeps most of the step; the hold (which keeps none of
+            # it) is always allowed: the previous step checked its targets. The whole step,
+            # checked already, is not clear.
+            ok = (least(candidates[1:]) >= self.margin).at[-1].set(True)
+            kept = jnp.where(ok, self._masks[1:] @ jnp.square(wanted - last), -1.0)
+            return candidates[1:][jnp.argmax(kept)]
 
         # One check when the whole step is clear, as it mostly is (a policy on one arm calls
-        # this with no batch, where the branch is real); batched, both sides run. The
-        # action returned sets the chosen target: within one rate-limited step of the last
-        # target, the env sets exactly its goal.
-        return jax.lax.cond(least(candidates[:1])[0] >= self.margin, lambda: actions[0],
+        # this with no batch, where the branch is real); batched, both sides run.
+        return jax.lax.cond(least(candidates[:1])[0] >= self.margin, lambda: candidates[0],
                             fallback)
