@@ -22,7 +22,7 @@ Each phase is ``train.py``'s own (``loop.plan_train_state``, then the iteration 
 evaluator lowered from the state's shapes). ``startup_s`` is what ``train.py`` would pay before its
 first iteration if its threads overlapped perfectly: the lowerings, then the largest of the
 compiles it runs beside the iteration (the initial state's, and the evaluator's unless
-``--no-evaluator-first``, the GPU preset's setting, moves that one after the iteration).
+``--no-evaluator-first`` moves that one after the iteration).
 
 Each ``--xla-flags=SET`` (the ``=`` form, as the value itself starts with ``--``) adds one set;
 ``default`` (the only set if none is given) means XLA_FLAGS unset, so mjx_ur5 chooses (its CPU

@@ -244,7 +244,7 @@ GPU_DEFAULTS: dict[str, dict[str, Any]] = {
               "total_env_steps": 100_000_000, "num_eval_targets": 1000,
               "eval_every": 2_000_000, "checkpoint_every": 20_000_000,
               "exploration_noise": 0.02, "exploration_noise_max": 0.4, "policy_average": 0.2,
-              "devices": 0, "evaluator_first": False},
+              "devices": 0},
     "learner": {},
 }
 # Algorithm 1 as the paper states it: one env, one update of batch 512 after every env step,
