@@ -19,10 +19,9 @@ sets are compared side by side in one run:
 then ``--iterations`` calls are timed for env steps/s and updates/s (a flag set that compiles
 faster but runs slower shows up here), and one evaluation call (``eval_s``).
 Each phase is ``train.py``'s own (``loop.plan_train_state``, then the iteration and the
-evaluator lowered from the state's shapes). ``startup_s`` is what ``train.py`` would pay before its
-first iteration if its threads overlapped perfectly: the lowerings, then the largest of the
-compiles it runs beside the iteration (the initial state's, and the evaluator's unless
-``--no-evaluator-first`` moves that one after the iteration).
+evaluator lowered from the state's shapes). ``startup_s`` is what ``train.py`` pays before its
+first iteration: the trace and the two lowerings, then the largest of the three compiles
+(train.py builds the initial state and compiles the evaluator in threads beside the iteration).
 
 Each ``--xla-flags=SET`` (the ``=`` form, as the value itself starts with ``--``) adds one set;
 ``default`` (the only set if none is given) means XLA_FLAGS unset, so mjx_ur5 chooses (its CPU
@@ -100,8 +99,7 @@ def worker(out: Path, train_flags: list[str], iterations: int) -> None:
     tc = cfg.train
     r.update(
         device=device_info(),
-        startup_s=startup_seconds(r, cfg.train.evaluator_first),
-        evaluator_first=cfg.train.evaluator_first,
+        startup_s=startup_seconds(r),
         iteration_ms=1e3 * seconds / iterations,
         env_steps_per_s=iterations * tc.env_steps_per_iteration / seconds,
         updates_per_s=iterations * tc.updates_per_iteration / seconds,
@@ -112,18 +110,12 @@ def worker(out: Path, train_flags: list[str], iterations: int) -> None:
     out.write_text(json.dumps(r))
 
 
-def startup_seconds(r: dict, evaluator_first: bool = True) -> float:
-    """What train.py pays before its first iteration, from the phases measured apart, if the
-    compiles in threads overlapped perfectly: the initial state (and with ``evaluator_first``
-    the evaluator) compile beside the iteration, so only the largest compile counts. Without
-    ``evaluator_first`` the evaluator compiles after the iteration, beside training, and
-    counts not at all."""
-    compiles = [r["iteration_compile_s"], r["init_s"]]
-    lowering = r["init_lower_s"] + r["iteration_lower_s"]
-    if evaluator_first:
-        compiles.append(r["eval_compile_s"])
-        lowering += r["eval_lower_s"]
-    return lowering + max(compiles)
+def startup_seconds(r: dict) -> float:
+    """What train.py pays before its first iteration, from the phases measured apart: the
+    evaluator and the initial state compile in threads beside the iteration, so only the
+    largest of the three compiles counts."""
+    return r["init_lower_s"] + r["iteration_lower_s"] + r["eval_lower_s"] + \
+        max(r["iteration_compile_s"], r["eval_compile_s"], r["init_s"])
 
 
 def run_set(flags: str, train_flags: list[str], iterations: int, timeout: float) -> dict:

@@ -430,9 +430,8 @@ def render_compile_time(document: dict[str, Any]) -> str:
     return "\n".join([
         run_line(document) + "\n",
         f"Start-up in seconds, a fresh process per flag set ({shape}), each phase timed apart; "
-        f"start-up = the lowerings + the largest of the compiles train.py runs beside the "
-        f"iteration (the initial state's, and the evaluator's unless --no-evaluator-first "
-        f"puts it after the iteration), as if they overlapped perfectly. Rates after "
+        f"start-up = the three lowerings + the largest of the three compiles (train.py "
+        f"compiles the evaluator and the initial state beside the iteration). Rates after "
         f"compilation.\n",
         markdown_table(["XLA_FLAGS", "start-up s", "init lower s", "init compile + run s",
                         "iteration lower s", "iteration compile s", "eval lower s",
@@ -450,13 +449,15 @@ def render_race(document: dict[str, Any]) -> str:
     for r in results:
         cells = []
         for key in keys:
-            s, steps = r["seconds_to"].get(key), (r.get("env_steps_to") or {}).get(key)
+            s = (r.get("seconds_to") or {}).get(key)
+            steps = (r.get("env_steps_to") or {}).get(key)
             cells.append("-" if s is None else
                          f"{s:.1f} s" + (f" / {steps:,}" if steps is not None else ""))
         rows.append([f"{r['name']} ({r['kind']})", r["seed"], seconds(r.get("startup_s")),
                      seconds(r.get("compile_s")), *cells,
                      count(r["env_steps_per_s"]) if r.get("env_steps_per_s") else "-",
-                     percent(r.get("final_success_rate")), r.get("stopped", "-")])
+                     percent(r.get("final_success_rate")),
+                     r.get("stopped") or (f"no result: {r['error']}" if "error" in r else "-")])
     versions = document.get("versions") or {}
     about = [f"{document['eval_targets']:,} held-out targets (seed {document['eval_seed']}), "
              f"success by the '{document['criterion']}' rule",

@@ -61,13 +61,6 @@ class TrainConfig:
     """Evaluate on the held-out targets every this many env steps (and at the end)."""
     num_eval_targets: int = 100
     """Size of the held-out target set used during training."""
-    evaluator_first: bool = True
-    """Compile the held-out evaluator beside the training iteration, before the first
-    iteration, so that every scheduled evaluation runs. --no-evaluator-first: start training
-    as soon as the iteration and the initial state are ready, compile the evaluator after
-    them, beside training, and skip the evaluations that fall due before it is ready (the
-    final one waits for it); the compiles then do not share the host's cores, and on a GPU
-    the evaluator's compile overlaps training."""
     eval_seed: int = 1000
     """Seed of the held-out target set (eval.py and the OMPL sweep use the same function)."""
     checkpoint_every: int = 500_000
@@ -229,8 +222,9 @@ def _build(cls, values: dict[str, Any]):
 # buys gradient updates (the CPU's bottleneck) with narrower networks, learns at 1e-3 and saves
 # a moving average of the actor over about 205k env steps (0.005 per 1,024-step iteration); the
 # GPU preset fills a GPU with 4,096 envs and batch 4,096 at 4 updates per batched env step,
-# spreads the exploration noise over the envs (0.02 on env 0 to 0.4 on the last) and saves an
-# average of the actor over about 330k env steps (0.2 per 65k-step iteration).
+# spreads the exploration noise over the envs (0.02 on env 0 to 0.4 on the last), saves an
+# average of the actor over about 330k env steps (0.2 per 65k-step iteration) and learns with
+# TD3, which reached 99% pose success in both cold GPU races where DDPG peaked below it.
 CPU_DEFAULTS: dict[str, dict[str, Any]] = {
     "train": {"num_envs": 64, "batch_size": 256, "updates_per_step": 1.0,
               "total_env_steps": 8_000_000, "time_limit_minutes": 13.5,
@@ -245,7 +239,7 @@ GPU_DEFAULTS: dict[str, dict[str, Any]] = {
               "eval_every": 2_000_000, "checkpoint_every": 20_000_000,
               "exploration_noise": 0.02, "exploration_noise_max": 0.4, "policy_average": 0.2,
               "devices": 0},
-    "learner": {},
+    "learner": {"algo": "td3"},
 }
 # Algorithm 1 as the paper states it: one env, one update of batch 512 after every env step,
 # the one-step target, N = 215 episodes of T = 200 steps (43,000 env steps), the paper's reward

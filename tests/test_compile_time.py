@@ -1,5 +1,5 @@
-"""benchmarks/compile_time.py: the start-up sum (the largest of the parallel compiles, with
-and without the evaluator among them), and a flag set that XLA refuses."""
+"""benchmarks/compile_time.py: the start-up sum (the largest of three parallel compiles), and
+a flag set that XLA refuses."""
 
 from __future__ import annotations
 
@@ -14,9 +14,6 @@ def test_startup_counts_the_largest_of_the_parallel_compiles():
     assert compile_time.startup_seconds(phases) == 31.0
     phases["init_s"] = 27.0
     assert compile_time.startup_seconds(phases) == 33.0
-    # Without evaluator_first the evaluator's lowering and compile come after start-up.
-    phases["init_s"] = 4.0
-    assert compile_time.startup_seconds(phases, evaluator_first=False) == 25.0
 
 
 def test_a_flag_set_xla_refuses_is_recorded_not_raised():

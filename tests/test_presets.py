@@ -51,3 +51,9 @@ def test_default_env_trains_for_pose_success():
 def test_gpu_preset_trains_on_every_local_accelerator_and_cpu_on_one_device():
     assert _config("gpu").train.devices == 0    # resolved to jax.device_count() at start
     assert _config("cpu").train.devices == 1
+
+
+def test_gpu_preset_learns_with_td3_and_cpu_with_ddpg():
+    assert _config("gpu").learner.algo == "td3"
+    assert _config("cpu").learner.algo == "ddpg" and _config("paper").learner.algo == "ddpg"
+    assert _config("gpu", ["--algo", "ddpg"]).learner.algo == "ddpg"

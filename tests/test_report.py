@@ -326,7 +326,9 @@ RACE = {"benchmark": "race", "device": "NVIDIA H200", "date": "2026-12-19",
              "seconds_to": {"0.9": None, "0.95": None, "0.99": None},
              "env_steps_to": {"0.9": None, "0.95": None, "0.99": None},
              "env_steps_per_s": 191582.8, "final_success_rate": 0.002,
-             "stopped": "budget"}]}
+             "stopped": "budget"},
+            {"name": "td3_variant", "kind": "ours", "seed": 1, "flags": ["--algo", "td3"],
+             "error": "the worker left no result (exit status killed)"}]}
 
 
 def test_race_table(tmp_path):
@@ -337,6 +339,10 @@ def test_race_table(tmp_path):
         "td3 (ours)", "0", "55", "45", "67.4 s / 9,830,400", "73.4 s / 17,694,720",
         "95.5 s / 39,321,600", "979,766", "99.0%", "success"]
     assert row_of(text, "sac (brax)")[3:7] == ["-", "-", "-", "-"]
+    # A worker that left no result keeps its row, with why.
+    assert row_of(text, "td3_variant (ours)") == [
+        "td3_variant (ours)", "1", "-", "-", "-", "-", "-", "-", "-",
+        "no result: the worker left no result (exit status killed)"]
     assert text.startswith("NVIDIA H200; jax 0.11.2; 2026-12-19")
     assert "1,000 held-out targets (seed 1000), success by the 'pose' rule" in text
     assert "a budget of 110 s per trainer" in text

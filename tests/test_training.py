@@ -21,7 +21,6 @@ import re
 import shutil
 import subprocess
 import sys
-import threading
 from pathlib import Path
 from types import SimpleNamespace
 
@@ -448,73 +447,6 @@ def test_n_step_iteration_stores_the_summed_returns(tiny_env):
             assert two.discount[j, t, i] == pytest.approx(gamma * one.discount[j, t + 1, i])
             np.testing.assert_array_equal(two.next_obs[j, t, i], one.next_obs[j, t + 1, i])
     assert checked >= 5, checked
-
-
-def _held_back(make_iter, make_eval, release_at: int, delay: float = 0.0):
-    """``make_iteration`` and ``make_evaluator`` for ``train`` whose evaluator's compile
-    blocks until ``delay`` seconds after the iteration's call ``release_at`` (the real
-    programs run throughout)."""
-    released = threading.Event()
-
-    def make_iteration_(env, cfg):
-        real = make_iter(env, cfg)
-
-        def lower(state):
-            lowered = real.lower(state)
-
-            def compile():
-                compiled, calls = lowered.compile(), itertools.count(1)
-
-                def iteration(ts):
-                    if next(calls) == release_at:
-                        threading.Timer(delay, released.set).start()
-                    return compiled(ts)
-                return iteration
-            return SimpleNamespace(compile=compile)
-        return SimpleNamespace(lower=lower)
-
-    def make_evaluator_(env, cfg):
-        real = make_eval(env, cfg)
-
-        def lower(*shapes):
-            lowered = real.lower(*shapes)
-
-            def compile():
-                assert released.wait(timeout=600)
-                return lowered.compile()
-            return SimpleNamespace(compile=compile)
-        return SimpleNamespace(lower=lower)
-    return make_iteration_, make_evaluator_
-
-
-@pytest.mark.parametrize("evaluator_first", [False, True])
-def test_without_evaluator_first_training_skips_evaluations_until_it_compiles(
-        evaluator_first, tmp_path):
-    """The evaluator's compile is held back past the first iteration. --no-evaluator-first:
-    the evaluation due at 128 env steps (iteration 8), before the evaluator is released at
-    iteration 10, is skipped and logged, and the final one (256) waits for it. With
-    evaluator_first (released 1 s after iteration 1), every scheduled evaluation waits for
-    the evaluator, so both run whenever it is ready."""
-    release_at, delay = (1, 1.0) if evaluator_first else (10, 0.0)
-    its, evs = _held_back(make_iteration, run_module.make_evaluator, release_at, delay)
-    run_dir = tmp_path / "run"
-    lines: list[str] = []
-    cfg = _with_train(CFG, run_dir=str(run_dir), evaluator_first=evaluator_first)
-    with pytest.MonkeyPatch.context() as mp:
-        mp.setattr(run_module, "make_iteration", its)
-        mp.setattr(run_module, "make_evaluator", evs)
-        result = train(cfg, log=lines.append)
-    evaluated = [r["env_steps"] for r in _rows(run_dir) if r["eval_success_rate"] != ""]
-    assert result.env_steps == 256 and result.num_eval_targets == 4
-    if evaluator_first:
-        assert evaluated == ["128", "256"]
-        assert not any("skipped" in line for line in lines)
-    else:
-        assert evaluated == ["256"]
-        assert any(line.startswith("the evaluation at 128 env steps is skipped") for line in
-                   lines), lines
-        assert any(line.endswith("the evaluator compiles beside training") for line in lines)
-    assert 0.0 <= result.eval_pose_success_rate <= 1.0
 
 
 def test_policy_average_moves_by_its_rate():

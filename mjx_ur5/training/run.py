@@ -249,31 +249,24 @@ def _train(cfg: RunConfig, log, stop_when, stop: _StopSignals) -> TrainResult:
         eval_shape = local_shapes(eval_shape)
 
     t0 = time.time()
-    # Worker threads build the initial state, the metrics log (the TensorBoard writer's first
-    # import pulls in grpc and google-cloud-storage) and the evaluator (its held-out keys, then
-    # its program) while the iteration compiles, which XLA does outside the GIL; the first
-    # iteration waits for the state and the log. With evaluator_first off, the evaluator is
-    # submitted only once the iteration is compiled and compiles beside training instead.
-    def build_evaluator():
-        return make_evaluator(env, cfg).lower(*eval_shape).compile()
-
+    # Worker threads build the evaluator (its held-out keys, then its program), the initial
+    # state and the metrics log (the TensorBoard writer's first import pulls in grpc and
+    # google-cloud-storage) while the iteration compiles, which XLA does outside the GIL. The
+    # first evaluation waits for its program, the first iteration for the state and the log.
     with concurrent.futures.ThreadPoolExecutor(max_workers=3) as pool:
+        evaluator_future = pool.submit(lambda: make_evaluator(env, cfg).lower(
+            *eval_shape).compile())
         state_future = pool.submit(build_state) if state is None else None
         metrics_future = pool.submit(MetricsLog if is_primary() else _NoMetrics, run_dir,
                                      resume_step)
-        if tc.evaluator_first:
-            evaluator_future = pool.submit(build_evaluator)
         iteration = iteration.lower(state_shape).compile()
         if state_future is not None:
             state = state_future.result()
-        if not tc.evaluator_first:
-            evaluator_future = pool.submit(build_evaluator)
         metrics_log = metrics_future.result()
         compile_seconds = time.time() - t0
         log(f"compiled the training iteration in {compile_seconds:.1f} s, the initial state "
             f"beside it ({jax.default_backend()}, {tc.num_envs} envs, {tc.steps_per_iteration} "
-            f"steps and {tc.updates_per_iteration} updates per iteration)"
-            + ("" if tc.evaluator_first else "; the evaluator compiles beside training"))
+            f"steps and {tc.updates_per_iteration} updates per iteration)")
         if mesh is not None:
             log(f"data-parallel over {tc.devices} devices ({jax.process_count()} process(es)): "
                 f"{tc.num_envs // tc.devices} envs, a buffer of {tc.buffer_size // tc.devices:,} "
@@ -390,7 +383,6 @@ def _loop(cfg, state, iteration, evaluator_future, checkpointer, metrics_log, ru
     t_window = time.time()
     prev_updates = int(state.learner.updates)  # a fresh run: waits for the init program
     stopped_by = "budget"
-    skipped_evals = 0  # evaluations skipped while the evaluator compiled (evaluator_first off)
     setup_s, first_iteration_s = t0 - t_start, None
     t_loop = time.time()
     try:
@@ -421,17 +413,9 @@ def _loop(cfg, state, iteration, evaluator_future, checkpointer, metrics_log, ru
                 stopped_by = "time_limit"
             if stop.signum is not None and not final:
                 final, stopped_by = True, stop.name
-            # A stop by signal evaluates only with an evaluator already compiled; without
-            # evaluator_first, neither does a scheduled evaluation before the final one.
+            # A stop by signal evaluates only with an evaluator already compiled.
             evaluating = done_iters % eval_every == 0 or (
                 final and (stop.signum is None or evaluator_future.done()))
-            if evaluating and not final and not evaluator_future.done() and \
-                    not tc.evaluator_first:
-                evaluating = False
-                skipped_evals += 1
-                if skipped_evals == 1:
-                    log(f"the evaluation at {env_steps:,} env steps is skipped: "
-                        f"its program is still compiling (--no-evaluator-first)")
             if evaluating and is_primary():
                 if evaluate_c is None:
                     evaluate_c = evaluator_future.result()
