@@ -275,13 +275,11 @@ def main(argv: list[str] | None = None) -> int:
                 "date": datetime.date.today().isoformat(),
                 "versions": versions(TRAINING_PACKAGES), "seed": args.seed, "scenes": []}
     margins = list(dict.fromkeys(args.shield))
-    if args.rates_only:  # every scene's entry keeps its rates and no rows
-        pairs, margins = [(scene, None) for scene, _ in pairs], []
-        args.via_planner, args.planners = False, []
     direct_rows: dict[str, list[dict[str, Any]]] = {}  # one set per scene, however many runs
     via_rows: dict[str, dict[str, Any]] = {}
-    for scene, run_dir in pairs:
-        sps = rates.get(scene, {}).get("default")
+
+    def scene_rows(scene: str, run_dir: Path | None) -> list[dict[str, Any]]:
+        """The scene's rows: the run's policy, the direct move, the via planner, OMPL."""
         rows = []
         # A run trained behind the shield keeps it in its env config: judged once, so.
         run_margins = [0.0] if run_dir is not None and _trained_shield(run_dir) else margins
@@ -299,6 +297,11 @@ def main(argv: list[str] | None = None) -> int:
         if args.planners:
             rows += ompl_rows(scene, args.seed, args.num_targets, args.planners,
                               args.time_limits, args.workers)
+        return rows
+
+    for scene, run_dir in pairs:
+        sps = rates.get(scene, {}).get("default")
+        rows = [] if args.rates_only else scene_rows(scene, run_dir)
         document["scenes"].append({
             "scene": scene, "num_targets": args.num_targets, "env_steps_per_s": sps,
             "free_space_env_steps_per_s": free,

@@ -93,9 +93,9 @@ class Shield(Wrapper):
 
         def fallback():
             # The clear candidate that keeps most of the step; the hold (which keeps none of
-            # it) is always allowed: the previous step checked its targets. The whole step,
-            # checked already, is not clear.
-            ok = (least(candidates[1:]) >= self.margin).at[-1].set(True)
+            # it) is allowed unchecked: the previous step checked its targets. The whole
+            # step, checked already, is not clear.
+            ok = jnp.append(least(candidates[1:-1]) >= self.margin, True)
             kept = jnp.where(ok, self._masks[1:] @ jnp.square(wanted - last), -1.0)
             return candidates[1:][jnp.argmax(kept)]
 
