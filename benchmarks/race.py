@@ -91,11 +91,51 @@ def run_worker(entry: dict, args: argparse.Namespace, out: Path) -> dict:
         status = proc.returncode
     except subprocess.TimeoutExpired:
         status = "killed"
+    partial_path = _partial_path(result_path)
     if result_path.is_file():
         result = json.loads(result_path.read_text())
         result_path.unlink()
+        partial_path.unlink(missing_ok=True)
         return result
+    if partial_path.is_file():  # ours, stopped before it wrote its result
+        salvaged = salvage(json.loads(partial_path.read_text()), args.criterion, status)
+        partial_path.unlink()
+        if salvaged is not None:
+            return {**entry, **salvaged}
     return {**entry, "error": f"the worker left no result (exit status {status})"}
+
+
+def _partial_path(result_path: Path) -> Path:
+    return result_path.with_name(result_path.stem + ".partial.json")
+
+
+def our_curve(metrics_csv: Path, offset: float, criterion: str) -> list[list[float]]:
+    """[[s from process start, env steps, rate, arrival rate], ...] of the evaluated rows of
+    a run's metrics.csv, whose wall_seconds count from the run's start, ``offset`` s after
+    the process's. A row cut short by a kill mid-write is left out."""
+    import csv
+
+    column = {"pose": "eval_pose_success_rate", "arrival": "eval_success_rate"}[criterion]
+    keys = ("wall_seconds", "env_steps", column, "eval_success_rate")
+    with metrics_csv.open() as f:
+        rows = [r for r in csv.DictReader(f) if all(r.get(k) not in (None, "") for k in keys)]
+    return [[float(r["wall_seconds"]) + offset, int(float(r["env_steps"])), float(r[column]),
+             float(r["eval_success_rate"])] for r in rows
+            if float(r[column]) == float(r[column])]
+
+
+def salvage(partial: dict, criterion: str, status) -> dict | None:
+    """What a worker of ours that was stopped (killed past its grace, or failed) before
+    writing its result leaves: the evaluations its run's metrics.csv holds, timed from the
+    offset it recorded before training. Its start-up and compile time are unknown (null)."""
+    metrics_csv = Path(partial["run_dir"]) / "metrics.csv"
+    if not metrics_csv.is_file():
+        return None
+    curve = our_curve(metrics_csv, partial["offset"], criterion)
+    return {"device": partial["device"],
+            **outcome(curve, None, compile_s=None, flags=partial["flags"],
+                      stopped=f"worker stopped (exit status {status}); curve from its "
+                              f"metrics.csv")}
 
 
 def summary_line(r: dict) -> str:
@@ -103,8 +143,12 @@ def summary_line(r: dict) -> str:
         return f"{r['name']} seed {r['seed']}: {r['error']}"
     hits = ", ".join(f"{t}: {'-' if s is None else f'{s:.1f} s'}"
                      for t, s in r["seconds_to"].items())
-    return (f"{r['name']} seed {r['seed']}: {hits} | final {100 * r['final_success_rate']:.1f}% "
-            f"| start-up {r['startup_s']:.1f} s | {r['env_steps_per_s']:,.0f} env steps/s")
+    final = "-" if r["final_success_rate"] is None else f"{100 * r['final_success_rate']:.1f}%"
+    startup = "-" if r["startup_s"] is None else f"{r['startup_s']:.1f} s"
+    sps = "-" if r["env_steps_per_s"] is None else f"{r['env_steps_per_s']:,.0f}"
+    return (f"{r['name']} seed {r['seed']}: {hits} | final {final} | start-up {startup} | "
+            f"{sps} env steps/s" + (f" | {r['stopped']}" if "worker stopped" in
+                                     str(r.get("stopped")) else ""))
 
 
 def parent(argv: list[str]) -> None:
@@ -235,7 +279,7 @@ def worker_ours(args: argparse.Namespace, flags: list[str]) -> dict:
     import mjx_ur5  # noqa: F401  (the CPU XLA flag before JAX starts)
     from mjx_ur5.cli import build_parser, config_from_args
     from mjx_ur5.config import default_preset
-    from mjx_ur5.training.records import read_metrics
+    from mjx_ur5.training.records import METRICS_CSV
     from mjx_ur5.training.run import train
 
     preset = default_preset(jax.default_backend())
@@ -246,14 +290,14 @@ def worker_ours(args: argparse.Namespace, flags: list[str]) -> dict:
              "--time-limit-minutes", str(max(args.budget - race_clock(), 1.0) / 60.0), *flags]
     cfg = config_from_args(build_parser("race", preset).parse_args(given), preset)
     key = RATE_KEYS[args.criterion]
+    # For the parent, should this process be stopped before it writes its result.
+    _partial_path(Path(args.result)).write_text(json.dumps(
+        {"run_dir": str(run_dir), "offset": race_clock(), "flags": flags,
+         "device": jax.devices()[0].device_kind}))
     result = train(cfg, log=lambda msg: print(f"[{args.name}] {msg}", flush=True),
                    stop_when=lambda summary: float(summary[key]) >= THRESHOLDS[-1])
     offset = result.started_at - float(os.environ.get(T0_ENV, _START))
-    m = read_metrics(run_dir)
-    column = {"pose": "eval_pose_success_rate", "arrival": "eval_success_rate"}[args.criterion]
-    curve = [[float(m["wall_seconds"][i]) + offset, int(m["env_steps"][i]),
-              float(m[column][i]), float(m["eval_success_rate"][i])]
-             for i in range(len(m["env_steps"])) if m[column][i] == m[column][i]]
+    curve = our_curve(run_dir / METRICS_CSV, offset, args.criterion)
     startup = offset + result.setup_seconds + result.compile_seconds
     return outcome(curve, startup, compile_s=result.compile_seconds, flags=flags,
                    stopped=result.stopped_by, config=json.loads(cfg.dumps()))
