@@ -19,7 +19,9 @@ with the tool down, the success rule the default env trains for) or ``arrival``.
 
 A trainer stops at the first evaluation at or above the highest threshold, or once
 ``--budget`` seconds have passed since its process started; the parent kills a worker that
-outlives the budget by ``--grace`` seconds. Trainers run seed by seed, in the order given.
+outlives the budget by ``--grace`` seconds (one of ours then keeps the evaluations its run's
+metrics.csv holds, with null start-up and compile times). Trainers run seed by seed, in the
+order given.
 
 Output: ``DIR/race_<device>_<date>.json`` and ``DIR/race_<device>_<date>.png``:
 {"benchmark": "race", "device", "date", "eval_targets", "eval_seed", "criterion",
