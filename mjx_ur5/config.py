@@ -71,9 +71,9 @@ class TrainConfig:
     policy. One device only (``devices`` 0 finding more stops the run)."""
     defer_eval: bool = False
     """Compile the held-out evaluator after the training iteration, not beside it, and train
-    while it compiles: the evaluations due before its program is ready are skipped (the
-    metrics log has no row for them; the run's log says how many), and the first one after
-    it runs. Which iterations are evaluated then depends on compile speed, so a stop_when run
+    while it compiles: the evaluations due before its program is ready are skipped (their
+    metrics rows carry no evaluation; the run's log says how many), and the first one due
+    after it runs. Which iterations are evaluated then depends on compile speed, so a stop_when run
     may stop at a different iteration from one run to the next."""
     checkpoint_every: int = 500_000
     """Save a checkpoint every this many env steps (and at the end)."""

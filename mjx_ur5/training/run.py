@@ -260,6 +260,8 @@ def _train(cfg: RunConfig, log, stop_when, stop: _StopSignals) -> TrainResult:
     # state and the metrics log (the TensorBoard writer's first import pulls in grpc and
     # google-cloud-storage) while the iteration compiles, which XLA does outside the GIL. The
     # first evaluation waits for its program, the first iteration for the state and the log.
+    # With defer_eval the evaluator is built after the iteration has compiled, while training
+    # runs, and the evaluations due before it is ready are skipped.
     # With eval_inline the iteration evaluates, and the program compiled beside it is the
     # small one that starts the final evaluation.
     with concurrent.futures.ThreadPoolExecutor(max_workers=3) as pool:
