@@ -69,12 +69,6 @@ class TrainConfig:
     evaluator program is compiled. An evaluation starts every ``eval_every`` env steps, or
     when the running one ends if that is later, and the run ends with one of its final
     policy. One device only (``devices`` 0 finding more stops the run)."""
-    defer_eval: bool = False
-    """Compile the held-out evaluator after the training iteration, not beside it, and train
-    while it compiles: the evaluations due before its program is ready are skipped (their
-    metrics rows carry no evaluation; the run's log says how many), and the first one due
-    after it runs. Which iterations are evaluated then depends on compile speed, so a stop_when run
-    may stop at a different iteration from one run to the next."""
     checkpoint_every: int = 500_000
     """Save a checkpoint every this many env steps (and at the end)."""
     keep_checkpoints: int = 3
@@ -147,10 +141,6 @@ class TrainConfig:
         if self.eval_inline and self.devices > 1:
             raise ValueError(f"eval_inline runs on one device, got devices={self.devices}; "
                              f"drop --eval-inline or pass --devices 1")
-        if self.defer_eval and (self.eval_inline or self.teacher):
-            raise ValueError("defer_eval concerns the separate evaluator program of a "
-                             "reinforcement-learning run; drop --defer-eval with "
-                             "--eval-inline or --teacher")
         if self.eval_inline and self.teacher:
             raise ValueError("eval_inline is for reinforcement learning; an imitation run "
                              "(--teacher) evaluates after each round")

@@ -21,8 +21,6 @@ import re
 import shutil
 import subprocess
 import sys
-import threading
-import time
 from pathlib import Path
 from types import SimpleNamespace
 
@@ -39,7 +37,6 @@ from mjx_ur5.env import OBS_SLICES, make_env
 from mjx_ur5.training import run as run_module
 from mjx_ur5.training.loop import init_train_state, make_iteration, plan_train_state
 from mjx_ur5.training.main import main
-from mjx_ur5.training.records import MetricsLog
 from mjx_ur5.training.run import TrainingDiverged, train
 
 REPO = Path(__file__).resolve().parents[1]
@@ -397,59 +394,6 @@ def test_resume_rewrites_metrics_after_the_checkpoint_once(resumed, cli_run):
                      "eval_success_rate")
     for old, new in zip(original[len(kept):], rows[len(kept):len(original)], strict=True):
         assert {k: old[k] for k in deterministic} == {k: new[k] for k in deterministic}
-
-
-def test_deferred_evaluator_skips_the_evaluations_due_before_it_compiled(tmp_path):
-    """defer_eval: training runs while the evaluator compiles. Here its compile starts once
-    three metrics rows are written, and training waits for it there; the evaluations due
-    until it is ready are skipped (their rows carry none, and the log counts them), then
-    every due one runs, the final one too."""
-    gate, compiled, rows_written = threading.Event(), threading.Event(), []
-    real_make = run_module.make_evaluator
-
-    class GatingLog(MetricsLog):
-        def write(self, row):
-            super().write(row)
-            rows_written.append(row)
-            if len(rows_written) == 3:
-                gate.set()
-                assert compiled.wait(timeout=600), "the evaluator never compiled"
-                time.sleep(2.0)  # for its future to report it done
-
-    def gated_make_evaluator(env, cfg):
-        real = real_make(env, cfg)
-
-        def lower(*shapes):
-            lowered = real.lower(*shapes)
-
-            def compile():
-                assert gate.wait(timeout=600), "the training loop never wrote three rows"
-                program = lowered.compile()
-                compiled.set()
-                return program
-            return SimpleNamespace(compile=compile)
-        return SimpleNamespace(lower=lower)
-
-    cfg = _with_train(CFG, run_dir=str(tmp_path / "run"), defer_eval=True,
-                      eval_every=PER_ITER, total_env_steps=12 * PER_ITER)
-    lines: list[str] = []
-    with pytest.MonkeyPatch.context() as mp:
-        mp.setattr(run_module, "make_evaluator", gated_make_evaluator)
-        mp.setattr(run_module, "MetricsLog", GatingLog)
-        result = train(cfg, log=lines.append)
-    rows = _rows(tmp_path / "run")
-    assert len(rows) == 12   # one per iteration
-    evaluated = [r["eval_success_rate"] != "" for r in rows]
-    skipped = evaluated.index(True)
-    assert 3 <= skipped < 11 and all(evaluated[skipped:]), evaluated
-    said = [line for line in lines if "before it were skipped" in line]
-    assert len(said) == 1, lines
-    said = said[0]
-    assert f"; {skipped} evaluation(s) before it" in said
-    assert float(rows[-1]["eval_success_rate"]) == result.eval_success_rate
-    assert 0.0 <= result.eval_success_rate <= 1.0
-    with pytest.raises(ValueError, match="defer_eval"):
-        _with_train(CFG, defer_eval=True, eval_inline=True)
 
 
 def test_nan_guard_stops_before_saving_and_keeps_the_last_checkpoint(diverged, template):

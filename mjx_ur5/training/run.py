@@ -260,25 +260,19 @@ def _train(cfg: RunConfig, log, stop_when, stop: _StopSignals) -> TrainResult:
     # state and the metrics log (the TensorBoard writer's first import pulls in grpc and
     # google-cloud-storage) while the iteration compiles, which XLA does outside the GIL. The
     # first evaluation waits for its program, the first iteration for the state and the log.
-    # With defer_eval the evaluator is built after the iteration has compiled, while training
-    # runs, and the evaluations due before it is ready are skipped.
     # With eval_inline the iteration evaluates, and the program compiled beside it is the
     # small one that starts the final evaluation.
     with concurrent.futures.ThreadPoolExecutor(max_workers=3) as pool:
-        def compile_evaluator():
-            return make_evaluator(env, cfg).lower(*eval_shape).compile()
-
         if tc.eval_inline:
             evaluator_future = pool.submit(lambda: probe_restart(env, cfg).lower(
                 state_shape).compile())
-        elif not tc.defer_eval:
-            evaluator_future = pool.submit(compile_evaluator)
+        else:
+            evaluator_future = pool.submit(lambda: make_evaluator(env, cfg).lower(
+                *eval_shape).compile())
         state_future = pool.submit(build_state) if state is None else None
         metrics_future = pool.submit(MetricsLog if is_primary() else _NoMetrics, run_dir,
                                      resume_step)
         iteration = iteration.lower(state_shape).compile()
-        if tc.defer_eval:  # training starts while it traces and compiles
-            evaluator_future = pool.submit(compile_evaluator)
         if state_future is not None:
             state = state_future.result()
         metrics_log = metrics_future.result()
@@ -384,7 +378,6 @@ def _loop(cfg, state, iteration, evaluator_future, checkpointer, metrics_log, ru
           t_start, t0, compile_seconds, log, stop_when, stop, wall_before) -> TrainResult:
     tc = cfg.train
     evaluate_c = None
-    skipped = 0  # evaluations due before a deferred evaluator compiled (defer_eval)
 
     per_iter = tc.env_steps_per_iteration
     total_iters = math.ceil(tc.total_env_steps / per_iter)
@@ -447,12 +440,6 @@ def _loop(cfg, state, iteration, evaluator_future, checkpointer, metrics_log, ru
                         state, iteration, evaluator_future.result(), cfg)
             else:
                 evaluating = done_iters % eval_every == 0 or at_end
-                if evaluating and tc.defer_eval and evaluate_c is None and not final:
-                    if evaluator_future.done():
-                        log(f"the evaluator compiled {time.time() - t_loop:.1f} s into "
-                            f"training; {skipped} evaluation(s) before it were skipped")
-                    else:
-                        evaluating, skipped = False, skipped + 1
             if evaluating and is_primary() and not tc.eval_inline:
                 if evaluate_c is None:
                     evaluate_c = evaluator_future.result()
