@@ -23,6 +23,8 @@ sets are compared side by side in one run:
                        steps (with and without their automatic resets) and its U gradient
                        updates lowered and compiled as programs of their own, to show
                        which part its compile time is
+  physics_part_* / kinematics_part_*   with ``--parts``: MJX's share of the env steps,
+                       their physics substeps alone and one batched ``mjx.kinematics``
 then ``--iterations`` calls are timed for env steps/s and updates/s (a flag set that compiles
 faster but runs slower shows up here), and one evaluation call (``eval_s``).
 Each phase is ``train.py``'s own (``loop.plan_train_state``, then the iteration and the
@@ -40,7 +42,8 @@ JSON (schema_version 1): {"benchmark": "compile_time", "device", "versions", "se
 "iteration_compile_s", "eval_lower_s", "eval_compile_s", "first_iteration_s", "startup_s",
 "iteration_ms", "env_steps_per_s", "updates_per_s", "eval_s"[, "env_part_lower_s",
 "env_part_compile_s", "step_part_lower_s", "step_part_compile_s", "update_part_lower_s",
-"update_part_compile_s"]} | {"xla_flags", "error"}]}
+"update_part_compile_s", "physics_part_lower_s", "physics_part_compile_s",
+"kinematics_part_lower_s", "kinematics_part_compile_s"]} | {"xla_flags", "error"}]}
 """
 
 from __future__ import annotations
@@ -132,15 +135,32 @@ def iteration_parts(env, cfg, state_shape) -> dict:
     """The training iteration's two halves as programs of their own, with the shapes to lower
     them for: ``env_part``, its K auto-resetting batched env steps (given actions),
     ``step_part``, the same steps without the resets, and ``update_part``, its U gradient
-    updates (each on a batch sampled from the buffer)."""
+    updates (each on a batch sampled from the buffer). Inside the env steps, MJX's own
+    share: ``physics_part``, the K steps' physics substeps (``mjx.step``) alone, and
+    ``kinematics_part``, one batched ``mjx.kinematics``, the part of ``mjx.step`` that a
+    hand-written kinematic chain could replace."""
     import jax
     import jax.numpy as jnp
+    from mujoco import mjx
 
     from mjx_ur5.learner.agent import update
     from mjx_ur5.training.loop import batched_env
 
     tc = cfg.train
     venv = batched_env(env, cfg)
+    model = env.mjx_model
+
+    def physics_step(data):
+        return jax.lax.fori_loop(0, cfg.env.physics_substeps,
+                                 lambda _, d: mjx.step(model, d), data)
+
+    def physics_part(data):
+        step = jax.vmap(physics_step)
+        return jax.lax.scan(lambda d, _: (step(d), None), data, None,
+                            length=tc.steps_per_iteration)[0]
+
+    def kinematics_part(data):
+        return jax.vmap(lambda d: mjx.kinematics(model, d))(data)
 
     def env_part(env_state, actions):
         return jax.lax.scan(lambda s, a: (venv.step(s, a), s.reward), env_state, actions)
@@ -163,7 +183,10 @@ def iteration_parts(env, cfg, state_shape) -> dict:
     return {"env_part": (jax.jit(env_part), (state_shape.env_state, actions)),
             "step_part": (jax.jit(step_part), (state_shape.env_state, actions)),
             "update_part": (jax.jit(update_part), (state_shape.learner, state_shape.buffer,
-                                                   state_shape.normalizer, key))}
+                                                   state_shape.normalizer, key)),
+            "physics_part": (jax.jit(physics_part), (state_shape.env_state.pipeline_state,)),
+            "kinematics_part": (jax.jit(kinematics_part),
+                                (state_shape.env_state.pipeline_state,))}
 
 
 def startup_seconds(r: dict) -> float:

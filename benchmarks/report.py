@@ -428,14 +428,18 @@ def render_compile_time(document: dict[str, Any]) -> str:
         parts = [
             "The iteration's parts compiled as programs of their own (`--parts`): its env "
             "steps with their automatic resets, the same without them, and its gradient "
-            "updates.\n",
+            "updates; within the env steps, MJX's physics substeps alone and one batched "
+            "`mjx.kinematics` (files from before these two were measured show '-').\n",
             markdown_table(["XLA_FLAGS", "iteration compile s", "env steps compile s",
-                            "without resets s", "updates compile s"],
+                            "without resets s", "updates compile s", "MJX physics s",
+                            "MJX kinematics s"],
                            [[f"`{r['xla_flags']}`" if r.get("xla_flags") else "(none)",
                              *(f"{r[k]:.1f}" if k in r else "-"
                                for k in ("iteration_compile_s", "env_part_compile_s",
-                                         "step_part_compile_s", "update_part_compile_s"))]
-                            for r in split], align="lrrrr") + "\n"]
+                                         "step_part_compile_s", "update_part_compile_s",
+                                         "physics_part_compile_s",
+                                         "kinematics_part_compile_s"))]
+                            for r in split], align="lrrrrrr") + "\n"]
     first = next((r for r in document["results"] if "error" not in r), {})
     shape = (f"{first['algo'].upper()}, {first['num_envs']:,} envs, batch "
              f"{first['batch_size']:,}, {first['steps_per_iteration']} env steps and "

@@ -4,7 +4,9 @@ flag set that XLA refuses, and the iteration's halves compiled apart (``--parts`
 from __future__ import annotations
 
 import jax
+import mujoco
 import numpy as np
+from mujoco import mjx
 
 from benchmarks import compile_time, report
 from mjx_ur5.cli import build_parser, config_from_args
@@ -66,10 +68,29 @@ def test_parts_are_the_iterations_env_steps_and_updates():
                               jax.random.PRNGKey(2))
     assert losses.shape == (cfg.train.updates_per_iteration,)
     assert int(learner.updates) == cfg.train.updates_per_iteration
+    # MJX's share: the physics of the K steps is their substeps of mjx.step, and the
+    # kinematics part is mjx.kinematics on every env.
+    data = state.env_state.pipeline_state
+    program, _ = parts["physics_part"]
+    moved = program(data)
+    substeps = jax.jit(jax.vmap(lambda d: mjx.step(env.mjx_model, d)))
+    expected = data
+    for _ in range(cfg.train.steps_per_iteration * cfg.env.physics_substeps):
+        expected = substeps(expected)
+    np.testing.assert_allclose(moved.qpos, expected.qpos, rtol=1e-5, atol=1e-6)
+    program, _ = parts["kinematics_part"]
+    posed = program(data)
+    for i in range(cfg.train.num_envs):  # against C MuJoCo's body poses at each env's qpos
+        c_data = mujoco.MjData(env.mj_model)
+        c_data.qpos[:] = np.asarray(data.qpos[i])
+        c_data.mocap_pos[:] = np.asarray(data.mocap_pos[i])
+        mujoco.mj_kinematics(env.mj_model, c_data)
+        np.testing.assert_allclose(np.asarray(posed.xpos[i]), c_data.xpos, atol=1e-5)
     row = {"xla_flags": None, "iteration_compile_s": 9.0, "env_part_compile_s": 4.3,
-           "step_part_compile_s": 2.1, "update_part_compile_s": 3.5}
+           "step_part_compile_s": 2.1, "update_part_compile_s": 3.5,
+           "physics_part_compile_s": 1.8, "kinematics_part_compile_s": 0.9}
     table = report.render_compile_time({"benchmark": "compile_time", "results": [
         {**row, "algo": "ddpg", "num_envs": 4, "batch_size": 8, "steps_per_iteration": 2,
          "updates_per_iteration": 2, "num_eval_targets": 4, "iteration_ms": 1.0,
          "env_steps_per_s": 1.0, "updates_per_s": 1.0}]})
-    assert "| (none) | 9.0 | 4.3 | 2.1 | 3.5 |" in table
+    assert "| (none) | 9.0 | 4.3 | 2.1 | 3.5 | 1.8 | 0.9 |" in table
