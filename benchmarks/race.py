@@ -111,29 +111,29 @@ def _partial_path(result_path: Path) -> Path:
     return result_path.with_name(result_path.stem + ".partial.json")
 
 
-def our_curve(metrics_csv: Path, offset: float, criterion: str) -> list[list[float]]:
+def our_curve(run_dir: Path, offset: float, criterion: str) -> list[list[float]]:
     """[[s from process start, env steps, rate, arrival rate], ...] of the evaluated rows of
     a run's metrics.csv, whose wall_seconds count from the run's start, ``offset`` s after
-    the process's. A row cut short by a kill mid-write is left out."""
-    import csv
+    the process's. A row cut short by a kill mid-write lacks its evaluation and is left out."""
+    from mjx_ur5.training.records import read_metrics  # no JAX backend starts
 
+    m = read_metrics(run_dir)
     column = {"pose": "eval_pose_success_rate", "arrival": "eval_success_rate"}[criterion]
-    keys = ("wall_seconds", "env_steps", column, "eval_success_rate")
-    with metrics_csv.open() as f:
-        rows = [r for r in csv.DictReader(f) if all(r.get(k) not in (None, "") for k in keys)]
-    return [[float(r["wall_seconds"]) + offset, int(float(r["env_steps"])), float(r[column]),
-             float(r["eval_success_rate"])] for r in rows
-            if float(r[column]) == float(r[column])]
+    return [[float(m["wall_seconds"][i]) + offset, int(m["env_steps"][i]),
+             float(m[column][i]), float(m["eval_success_rate"][i])]
+            for i in range(len(m["env_steps"])) if m[column][i] == m[column][i]]
 
 
 def salvage(partial: dict, criterion: str, status) -> dict | None:
     """What a worker of ours that was stopped (killed past its grace, or failed) before
     writing its result leaves: the evaluations its run's metrics.csv holds, timed from the
     offset it recorded before training. Its start-up and compile time are unknown (null)."""
-    metrics_csv = Path(partial["run_dir"]) / "metrics.csv"
-    if not metrics_csv.is_file():
+    from mjx_ur5.training.records import METRICS_CSV
+
+    run_dir = Path(partial["run_dir"])
+    if not (run_dir / METRICS_CSV).is_file():
         return None
-    curve = our_curve(metrics_csv, partial["offset"], criterion)
+    curve = our_curve(run_dir, partial["offset"], criterion)
     return {"device": partial["device"],
             **outcome(curve, None, compile_s=None, flags=partial["flags"],
                       stopped=f"worker stopped (exit status {status}); curve from its "
@@ -281,7 +281,6 @@ def worker_ours(args: argparse.Namespace, flags: list[str]) -> dict:
     import mjx_ur5  # noqa: F401  (the CPU XLA flag before JAX starts)
     from mjx_ur5.cli import build_parser, config_from_args
     from mjx_ur5.config import default_preset
-    from mjx_ur5.training.records import METRICS_CSV
     from mjx_ur5.training.run import train
 
     preset = default_preset(jax.default_backend())
@@ -299,7 +298,7 @@ def worker_ours(args: argparse.Namespace, flags: list[str]) -> dict:
     result = train(cfg, log=lambda msg: print(f"[{args.name}] {msg}", flush=True),
                    stop_when=lambda summary: float(summary[key]) >= THRESHOLDS[-1])
     offset = result.started_at - float(os.environ.get(T0_ENV, _START))
-    curve = our_curve(run_dir / METRICS_CSV, offset, args.criterion)
+    curve = our_curve(run_dir, offset, args.criterion)
     startup = offset + result.setup_seconds + result.compile_seconds
     return outcome(curve, startup, compile_s=result.compile_seconds, flags=flags,
                    stopped=result.stopped_by, config=json.loads(cfg.dumps()))

@@ -67,10 +67,9 @@ def test_a_worker_killed_before_its_result_keeps_its_curve(tmp_path, monkeypatch
     """The parent reads the evaluations of a killed worker of ours off its run's metrics.csv,
     timed by the offset the worker recorded before training; rows without an evaluation and
     a row cut short are left out, and its start-up and compile time are unknown."""
-    assert METRICS_CSV == "metrics.csv"  # the parent reads it without importing mjx_ur5
     run_dir = tmp_path / ".race_run_td3_0"
     run_dir.mkdir()
-    _metrics_csv(run_dir / "metrics.csv",
+    _metrics_csv(run_dir / METRICS_CSV,
                  [(1.0, 65536, "", ""), (2.0, 2_000_000, 0.5, 0.6), (3.0, 2_500_000, "", ""),
                   (4.0, 4_000_000, 0.991, 0.995), (5.0, 6_000_000, 0.98, 0.99)], cut_last=True)
     args = argparse.Namespace(criterion="pose", budget=10.0, grace=1.0, eval_targets=1000,
