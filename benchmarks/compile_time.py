@@ -132,32 +132,27 @@ def worker(out: Path, train_flags: list[str], iterations: int, parts: bool = Fal
 
 
 def iteration_parts(env, cfg, state_shape) -> dict:
-    """The training iteration's two halves as programs of their own, with the shapes to lower
+    """Parts of the training iteration as programs of their own, with the shapes to lower
     them for: ``env_part``, its K auto-resetting batched env steps (given actions),
     ``step_part``, the same steps without the resets, and ``update_part``, its U gradient
     updates (each on a batch sampled from the buffer). Inside the env steps, MJX's own
-    share: ``physics_part``, the K steps' physics substeps (``mjx.step``) alone, and
-    ``kinematics_part``, one batched ``mjx.kinematics``, the part of ``mjx.step`` that a
-    hand-written kinematic chain could replace."""
+    share: ``physics_part``, the K steps' physics substeps (``mjx.step``) alone, as
+    env_sps.py's raw rollout runs them, and ``kinematics_part``, one batched
+    ``mjx.kinematics``, the part of ``mjx.step`` that a hand-written kinematic chain could
+    replace."""
     import jax
     import jax.numpy as jnp
     from mujoco import mjx
 
+    from benchmarks.env_sps import make_physics_rollout
     from mjx_ur5.learner.agent import update
     from mjx_ur5.training.loop import batched_env
 
     tc = cfg.train
     venv = batched_env(env, cfg)
     model = env.mjx_model
-
-    def physics_step(data):
-        return jax.lax.fori_loop(0, cfg.env.physics_substeps,
-                                 lambda _, d: mjx.step(model, d), data)
-
-    def physics_part(data):
-        step = jax.vmap(physics_step)
-        return jax.lax.scan(lambda d, _: (step(d), None), data, None,
-                            length=tc.steps_per_iteration)[0]
+    physics_part = make_physics_rollout(model, cfg.env.physics_substeps,
+                                        tc.steps_per_iteration)
 
     def kinematics_part(data):
         return jax.vmap(lambda d: mjx.kinematics(model, d))(data)
@@ -231,8 +226,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--timeout", type=float, default=300.0,
                    help="seconds one flag set may take")
     p.add_argument("--parts", action="store_true",
-                   help="also lower and compile the iteration's env steps and its gradient "
-                        "updates as programs of their own")
+                   help="also lower and compile parts of the iteration as programs of "
+                        "their own: its env steps (with and without resets), its gradient "
+                        "updates, MJX's physics substeps and one batched mjx.kinematics")
     p.add_argument("--worker", type=Path, help=argparse.SUPPRESS)
     return p
 

@@ -1,5 +1,5 @@
 """benchmarks/compile_time.py: the start-up sum (the largest of three parallel compiles), a
-flag set that XLA refuses, and the iteration's halves compiled apart (``--parts``)."""
+flag set that XLA refuses, and the iteration's parts compiled apart (``--parts``)."""
 
 from __future__ import annotations
 
