@@ -4,7 +4,7 @@ choice among its candidate paths.
     python benchmarks/imitation_heads.py --json benchmarks/results/imitation_heads_<date>.json \
         [--scene clutter.xml] [--heads actor choice] [--rounds 12] [--num-envs 256] \
         [--updates 2000] [--starts 0] [--observe-clearance] [--observe-goal-pose] \
-        [--num-targets 1000]
+        [--num-targets 1000] [--shield 0 0.01]
 
 Both heads are trained by the same DAgger rounds (``training.imitate``, the settings of
 ``train.py --teacher via --action-mode residual``) on the same scene, one after the other
@@ -20,10 +20,12 @@ in this process:
 
 Each run's last policy is then judged as ``benchmarks/obstacles.py`` judges a policy
 (``actor_row``: ``evaluate`` on ``valid_target_set_keys(env, --seed, --num-targets)`` with
-the dense C MuJoCo re-check; time per query from the batch-1 action latency).
+the dense C MuJoCo re-check; time per query from the batch-1 action latency), once per
+``--shield`` margin: 0 in its own env, a margin behind the safety shield (``env.shield``),
+whose batch-1 latency the time per query then includes.
 
 Output: {"benchmark": "imitation_heads", "device", "date", "versions", "scene", "settings",
-"runs": [{"head", "success_rate", "pose_success_rate", "collision_rate",
+"runs": [{"head", "shield_margin", "success_rate", "pose_success_rate", "collision_rate",
 "recheck_contact_rate", "seconds_per_query", "train_seconds", "env_steps", "rounds",
 "curve": [[wall_s, env_steps, eval_success_rate], ...], ...}]}.
 """
@@ -123,8 +125,10 @@ def train_argv(args) -> list[str]:
     return argv
 
 
-def run_head(name: str, cfg: RunConfig, seed: int, num_targets: int) -> dict:
-    """Train head ``name`` per ``cfg`` (in a scratch run directory) and judge its policy."""
+def run_head(name: str, cfg: RunConfig, seed: int, num_targets: int,
+             shields: tuple[float, ...] = (0.0,)) -> list[dict]:
+    """Train head ``name`` per ``cfg`` (in a scratch run directory) and judge its policy once
+    per margin of ``shields`` (0: its own env, no shield): one row each, sharing the run."""
     with tempfile.TemporaryDirectory() as scratch:
         run_dir = Path(scratch) / name
         cfg = dataclasses.replace(cfg, train=dataclasses.replace(cfg.train,
@@ -135,12 +139,16 @@ def run_head(name: str, cfg: RunConfig, seed: int, num_targets: int) -> dict:
             curve = [[float(r["wall_seconds"]), int(r["env_steps"]),
                       float(r["eval_success_rate"])] for r in csv.DictReader(f)]
     act = result.head.act
-    row = actor_row(make_env(cfg.env), lambda p, obs: act(p["actor_params"], p["normalizer"],
+    run = {"train_seconds": result.wall_seconds, "compile_seconds": result.compile_seconds,
+           "env_steps": result.env_steps, "rounds": len(curve),
+           "stopped_by": result.stopped_by, "curve": curve}
+    # The shield picks servo targets, so it filters the head's residual commands exactly
+    # as it does the actor's (mjx_ur5/env/shield.py).
+    return [{"head": name, **actor_row(make_env(cfg.env.replace(shield_margin=margin)),
+                                       lambda p, obs: act(p["actor_params"], p["normalizer"],
                                                           obs),
-                    result.policy, seed, num_targets)
-    return {"head": name, **row, "train_seconds": result.wall_seconds,
-            "compile_seconds": result.compile_seconds, "env_steps": result.env_steps,
-            "rounds": len(curve), "stopped_by": result.stopped_by, "curve": curve}
+                                       result.policy, seed, num_targets), **run}
+            for margin in shields]
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -169,7 +177,12 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--seed", type=int, default=0, help="held-out set of the final judgement")
     p.add_argument("--num-targets", type=int, default=1000,
                    help="held-out targets of the final judgement")
+    p.add_argument("--shield", type=float, nargs="+", default=[0.0], metavar="MARGIN",
+                   help="judge each head's final policy behind the safety shield keeping "
+                        "each MARGIN m of clearance (0: without the shield), a row each")
     args = p.parse_args(argv)
+    if any(m < 0 for m in args.shield):
+        p.error(f"--shield margins must be >= 0 (a clearance in m), got {args.shield}")
     parser = build_parser("imitation heads", jax.default_backend())
     try:
         cfg = config_from_args(parser.parse_args(train_argv(args)), jax.default_backend())
@@ -179,20 +192,24 @@ def main(argv: list[str] | None = None) -> int:
                 "date": datetime.date.today().isoformat(),
                 "versions": versions(TRAINING_PACKAGES), "scene": args.scene,
                 "settings": {"train_argv": train_argv(args), "seed": args.seed,
-                             "num_targets": args.num_targets},
+                             "num_targets": args.num_targets, "shield": args.shield},
                 "runs": []}
     args.json.parent.mkdir(parents=True, exist_ok=True)
     for name in args.heads:
         try:
-            row = run_head(name, cfg, args.seed, args.num_targets)
+            rows = run_head(name, cfg, args.seed, args.num_targets,
+                            tuple(dict.fromkeys(args.shield)))
         except ImitationError as err:   # raised before any training, e.g. no obstacles
             p.error(str(err))
-        document["runs"].append(row)
+        document["runs"] += rows
         args.json.write_text(json.dumps(document, indent=1))   # after each head
-        print(f"{name}: success {100 * row['success_rate']:.1f}%, collisions "
-              f"{100 * row['collision_rate']:.1f}%, touching "
-              f"{100 * row['recheck_contact_rate']:.1f}% of {args.num_targets} held-out "
-              f"episodes after {row['train_seconds']:.0f} s", flush=True)
+        for row in rows:
+            behind = f" behind a {row['shield_margin']:g}-m shield" if row["shield_margin"] \
+                else ""
+            print(f"{name}{behind}: success {100 * row['success_rate']:.1f}%, collisions "
+                  f"{100 * row['collision_rate']:.1f}%, touching "
+                  f"{100 * row['recheck_contact_rate']:.1f}% of {args.num_targets} held-out "
+                  f"episodes after {row['train_seconds']:.0f} s", flush=True)
     return 0
 
 

@@ -73,16 +73,24 @@ def test_choice_head_needs_the_residual_mode():
 def test_benchmark_writes_a_row_per_head(tmp_path):
     out = tmp_path / "heads.json"
     assert imitation_heads.main(["--json", str(out), "--heads", "choice",
-                                 "--observe-goal-pose", *TINY]) == 0
+                                 "--observe-goal-pose", "--shield", "0", "0.01", *TINY]) == 0
     report = json.loads(out.read_text())
     assert report["benchmark"] == "imitation_heads" and report["scene"] == "pillar.xml"
     argv = report["settings"]["train_argv"]
     assert "--observe-goal-pose" in argv and argv[argv.index("--imitation-starts") + 1] == "3"
-    (row,) = report["runs"]
-    assert row["head"] == "choice" and row["rounds"] == 1 == len(row["curve"])
-    assert 0.0 <= row["pose_success_rate"] <= row["success_rate"] <= 1.0
-    assert row["success_rate"] + row["collision_rate"] <= 1.0 + 1e-9
-    assert row["seconds_per_query"] > 0 and row["train_seconds"] > 0
+    # One run judged twice: without the shield and behind it.
+    row, shielded = report["runs"]
+    assert row["head"] == shielded["head"] == "choice"
+    assert row["rounds"] == 1 == len(row["curve"]) and shielded["curve"] == row["curve"]
+    assert row["shield_margin"] is None and shielded["shield_margin"] == 0.01
+    for r in (row, shielded):
+        assert 0.0 <= r["pose_success_rate"] <= r["success_rate"] <= 1.0
+        assert r["success_rate"] + r["collision_rate"] <= 1.0 + 1e-9
+        assert r["seconds_per_query"] > 0 and r["train_seconds"] > 0
     assert 0 < row["env_steps"] <= 4 * 30
-    with pytest.raises(SystemExit):   # a scene without obstacles: one line, exit 2
-        imitation_heads.main(["--json", str(out), "--scene", "reach.xml"])
+    # The shield's exact holds keep the pillar's episodes clear; its choice costs time.
+    assert shielded["collision_rate"] == 0.0 and shielded["recheck_contact_rate"] == 0.0
+    assert shielded["seconds_per_action"] > row["seconds_per_action"]
+    for bad in (["--scene", "reach.xml"], ["--shield", "-0.01"]):  # one line, exit 2
+        with pytest.raises(SystemExit):
+            imitation_heads.main(["--json", str(out), *bad])
