@@ -51,7 +51,7 @@ import numpy as np  # noqa: E402
 import optax  # noqa: E402
 
 import mjx_ur5  # noqa: E402,F401  (sets the XLA flags before JAX starts)
-from benchmarks.obstacles import actor_row  # noqa: E402
+from benchmarks.obstacles import actor_row, shield_margins  # noqa: E402
 from benchmarks.provenance import TRAINING_PACKAGES, device_info, versions  # noqa: E402
 from mjx_ur5.baselines.via import ViaPlanner  # noqa: E402
 from mjx_ur5.cli import build_parser, config_from_args  # noqa: E402
@@ -181,8 +181,7 @@ def main(argv: list[str] | None = None) -> int:
                    help="judge each head's final policy behind the safety shield keeping "
                         "each MARGIN m of clearance (0: without the shield), a row each")
     args = p.parse_args(argv)
-    if any(m < 0 for m in args.shield):
-        p.error(f"--shield margins must be >= 0 (a clearance in m), got {args.shield}")
+    margins = shield_margins(p, args.shield)
     parser = build_parser("imitation heads", jax.default_backend())
     try:
         cfg = config_from_args(parser.parse_args(train_argv(args)), jax.default_backend())
@@ -197,8 +196,7 @@ def main(argv: list[str] | None = None) -> int:
     args.json.parent.mkdir(parents=True, exist_ok=True)
     for name in args.heads:
         try:
-            rows = run_head(name, cfg, args.seed, args.num_targets,
-                            tuple(dict.fromkeys(args.shield)))
+            rows = run_head(name, cfg, args.seed, args.num_targets, tuple(margins))
         except ImitationError as err:   # raised before any training, e.g. no obstacles
             p.error(str(err))
         document["runs"] += rows

@@ -148,6 +148,14 @@ def actor_row(env, act, params, seed: int, num_targets: int) -> dict[str, Any]:
     }
 
 
+def shield_margins(parser: argparse.ArgumentParser, margins: list[float]) -> list[float]:
+    """``--shield``'s margins, each once, in the order given; a negative one is ``parser``'s
+    one-line error (exit 2)."""
+    if any(m < 0 for m in margins):
+        parser.error(f"--shield margins must be >= 0 (a clearance in m), got {margins}")
+    return list(dict.fromkeys(margins))
+
+
 def policy_row(run_dir: Path, scene: str, seed: int, num_targets: int,
                shield_margin: float = 0.0) -> dict[str, Any]:
     """The run's policy on the held-out set, behind the shield of ``shield_margin`` (0: its
@@ -252,8 +260,7 @@ def main(argv: list[str] | None = None) -> int:
                    help="judge the policy and the direct move behind the safety shield "
                         "keeping each MARGIN m of clearance (0: without the shield)")
     args = p.parse_args(argv)
-    if any(m < 0 for m in args.shield):
-        p.error(f"--shield margins must be >= 0 (a clearance in m), got {args.shield}")
+    margins = shield_margins(p, args.shield)
     if args.rates_only and not args.sps_envs:
         p.error("--rates-only measures env steps/s: give --sps-envs a number of envs")
     if not args.via_margin > 0:
@@ -274,7 +281,6 @@ def main(argv: list[str] | None = None) -> int:
     document = {"benchmark": "obstacles", "device": device_info(),
                 "date": datetime.date.today().isoformat(),
                 "versions": versions(TRAINING_PACKAGES), "seed": args.seed, "scenes": []}
-    margins = list(dict.fromkeys(args.shield))
     direct_rows: dict[str, list[dict[str, Any]]] = {}  # one set per scene, however many runs
     via_rows: dict[str, dict[str, Any]] = {}
 
