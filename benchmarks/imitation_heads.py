@@ -138,16 +138,17 @@ def run_head(name: str, cfg: RunConfig, seed: int, num_targets: int,
         with (run_dir / "metrics.csv").open() as f:
             curve = [[float(r["wall_seconds"]), int(r["env_steps"]),
                       float(r["eval_success_rate"])] for r in csv.DictReader(f)]
-    act = result.head.act
+
+    def head_act(p, obs):
+        return result.head.act(p["actor_params"], p["normalizer"], obs)
+
     run = {"train_seconds": result.wall_seconds, "compile_seconds": result.compile_seconds,
            "env_steps": result.env_steps, "rounds": len(curve),
            "stopped_by": result.stopped_by, "curve": curve}
     # The shield picks servo targets, so it filters the head's residual commands exactly
     # as it does the actor's (mjx_ur5/env/shield.py).
     return [{"head": name, **actor_row(make_env(cfg.env.replace(shield_margin=margin)),
-                                       lambda p, obs: act(p["actor_params"], p["normalizer"],
-                                                          obs),
-                                       result.policy, seed, num_targets), **run}
+                                       head_act, result.policy, seed, num_targets), **run}
             for margin in shields]
 
 
@@ -191,7 +192,7 @@ def main(argv: list[str] | None = None) -> int:
                 "date": datetime.date.today().isoformat(),
                 "versions": versions(TRAINING_PACKAGES), "scene": args.scene,
                 "settings": {"train_argv": train_argv(args), "seed": args.seed,
-                             "num_targets": args.num_targets, "shield": args.shield},
+                             "num_targets": args.num_targets, "shield": margins},
                 "runs": []}
     args.json.parent.mkdir(parents=True, exist_ok=True)
     for name in args.heads:
