@@ -4,9 +4,9 @@ choice among its candidate paths.
     python benchmarks/imitation_heads.py --json benchmarks/results/imitation_heads_<date>.json \
         [--scene clutter.xml] [--heads actor choice] [--rounds 12] [--num-envs 256] \
         [--updates 2000] [--starts 0] [--observe-clearance] [--observe-goal-pose] \
-        [--num-targets 1000] [--shield 0 0.01]
+        [--num-targets 1000] [--shield 0 0.01] [--threshold 0.03]
 
-Both heads are trained by the same DAgger rounds (``training.imitate``, the settings of
+The heads are trained by the same DAgger rounds (``training.imitate``, the settings of
 ``train.py --teacher via --action-mode residual``) on the same scene, one after the other
 in this process:
 
@@ -16,7 +16,13 @@ in this process:
   move and its ``NUM_VIA`` via offsets), fitted by cross-entropy to the index of the
   candidate the planner commands (0 once the via is passed); it acts by commanding the
   offset of its most likely candidate. A regression of a choice between paths that part
-  round an obstacle on different sides averages them; a choice cannot.
+  round an obstacle on different sides averages them; a choice cannot;
+- ``clearance`` (asked for by name): the same hidden layers with one output per candidate,
+  fitted by squared error to the least clearance the planner's check finds along it
+  (``ViaPlanner.candidates``); it acts by the planner's own rule on its predictions, the
+  quickest candidate predicted at least ``--threshold`` clear. Where the choice head learns
+  which candidate the planner picks, this one learns why: 65 clearances per state, not one
+  index, and a threshold above the planner's margin buys room for its errors.
 
 Each run's last policy is then judged as ``benchmarks/obstacles.py`` judges a policy
 (``actor_row``: ``evaluate`` on ``valid_target_set_keys(env, --seed, --num-targets)`` with
@@ -25,8 +31,9 @@ the dense C MuJoCo re-check; time per query from the batch-1 action latency), on
 whose batch-1 latency the time per query then includes.
 
 Output: {"benchmark": "imitation_heads", "device", "date", "versions", "scene", "settings",
-"runs": [{"head", "shield_margin", "success_rate", "pose_success_rate", "collision_rate",
-"recheck_contact_rate", "seconds_per_query", "train_seconds", "env_steps", "rounds",
+"runs": [{"head", "threshold" (null but for the clearance head), "shield_margin",
+"success_rate", "pose_success_rate", "collision_rate", "recheck_contact_rate",
+"seconds_per_query", "train_seconds", "env_steps", "rounds",
 "curve": [[wall_s, env_steps, eval_success_rate], ...], ...}]}.
 """
 
@@ -59,11 +66,11 @@ from mjx_ur5.config import RunConfig  # noqa: E402
 from mjx_ur5.env import make_env  # noqa: E402
 from mjx_ur5.training.imitate import ImitationError, ImitationHead, actor_head, imitate  # noqa: E402
 
-HEADS = ("actor", "choice")
+HEADS = ("actor", "choice", "clearance")
 
 
 class ChoiceNet(nn.Module):
-    """An MLP with one logit per candidate path."""
+    """An MLP with one output per candidate path (a logit, or a predicted clearance)."""
 
     hidden: tuple[int, ...]
     choices: int
@@ -104,7 +111,68 @@ def choice_head(cfg: RunConfig, teacher: ViaPlanner) -> ImitationHead:
         act=act, label_of=label_of, loss_fn=loss_fn, label_shape=(), label_dtype=np.int32)
 
 
-MAKE_HEAD = {"actor": actor_head, "choice": choice_head}
+CLEARANCE_CAP = 0.1   # m: clearances are learned up to this; past it a path is simply clear
+
+
+def candidate_times(to_goal: jax.Array, offsets: jax.Array) -> jax.Array:
+    """Time (..., N), rad, of each candidate path from the arm: the largest joint move to its
+    via (``to_goal`` (..., n), the goal's pose less the joint angles, plus its offset
+    (N, n)) and then to the goal (the offset), as ``ViaPlanner.candidates`` times them from
+    the servo targets, before the via's clip to the allowable ranges."""
+    return jnp.abs(to_goal[..., None, :] + offsets).max(-1) + jnp.abs(offsets).max(-1)
+
+
+def choose(clearance: jax.Array, time: jax.Array, threshold: float) -> jax.Array:
+    """Index (...,) of the quickest candidate whose ``clearance`` (..., N) is at least
+    ``threshold``, or where none is, of the clearest."""
+    clear = clearance >= threshold
+    return jnp.where(clear.any(-1), jnp.argmin(jnp.where(clear, time, jnp.inf), -1),
+                     jnp.argmax(clearance, -1))
+
+
+def path_clearance_head(cfg: RunConfig, teacher: ViaPlanner,
+                        threshold: float = 0.03) -> ImitationHead:
+    """A network that predicts, for each candidate path of ``teacher``, the least clearance
+    the planner's check finds along it from the state's servo targets (capped at
+    ``CLEARANCE_CAP``), one output each, as ``choice_head``'s layers give one logit each;
+    fitted by squared error to the planner's checks (``ViaPlanner.candidates``) at every
+    labelled state. It acts as the planner does on its own
+    predictions: the quickest candidate predicted at least ``threshold`` clear, or where
+    none is, the one predicted clearest, and commands that candidate's offset. Needs the
+    'residual' action mode and ``observe_goal_pose`` (the goal pose's move from the arm, the
+    observation's last n values, gives each candidate's time)."""
+    if cfg.env.action_mode != "residual" or not cfg.env.observe_goal_pose:
+        raise ValueError("the path-clearance head commands offsets from the goal and times "
+                         "them from the goal's pose: it needs --action-mode residual and "
+                         "--observe-goal-pose")
+    n = teacher.action_size
+    offsets = jnp.concatenate([jnp.zeros((1, n)), teacher.offsets])     # (N, n), direct first
+    table = offsets / cfg.env.residual_range
+    net = ChoiceNet(tuple(cfg.learner.actor_hidden), offsets.shape[0])
+
+    def predict(params, normalizer, obs):
+        """Predicted clearance (B, N), m, and each candidate's time (B, N), rad."""
+        clearance = CLEARANCE_CAP * net.apply(params, normalizer.apply(obs))
+        return clearance, candidate_times(obs[..., -n:], offsets)
+
+    def act(params, normalizer, obs):
+        return table[choose(*predict(params, normalizer, obs), threshold)]
+
+    def label_of(state):
+        _, clearance, _ = teacher.candidates(state)
+        return jnp.clip(clearance, -CLEARANCE_CAP, CLEARANCE_CAP) / CLEARANCE_CAP, \
+            teacher.command(state)
+
+    def loss_fn(params, normalizer, obs, label):
+        clearance, _ = predict(params, normalizer, obs)
+        return jnp.square(clearance / CLEARANCE_CAP - label).mean()
+
+    return ImitationHead(init=lambda key: net.init(key, jnp.zeros((1, teacher.observation_size))),
+                         act=act, label_of=label_of, loss_fn=loss_fn,
+                         label_shape=(offsets.shape[0],))
+
+
+MAKE_HEAD = {"actor": actor_head, "choice": choice_head, "clearance": path_clearance_head}
 
 
 def train_argv(args) -> list[str]:
@@ -126,37 +194,49 @@ def train_argv(args) -> list[str]:
 
 
 def run_head(name: str, cfg: RunConfig, seed: int, num_targets: int,
-             shields: tuple[float, ...] = (0.0,)) -> list[dict]:
+             shields: tuple[float, ...] = (0.0,),
+             thresholds: tuple[float, ...] = (0.03,)) -> list[dict]:
     """Train head ``name`` per ``cfg`` (in a scratch run directory) and judge its policy once
-    per margin of ``shields`` (0: its own env, no shield): one row each, sharing the run."""
+    per margin of ``shields`` (0: its own env, no shield) and, for the path-clearance head,
+    per acting ``thresholds`` (the first is the one its rounds are evaluated with): one row
+    each, sharing the run."""
+    if name == "clearance":
+        def make_head(c, teacher):
+            return path_clearance_head(c, teacher, thresholds[0])
+    else:
+        make_head, thresholds = MAKE_HEAD[name], (None,)
     with tempfile.TemporaryDirectory() as scratch:
         run_dir = Path(scratch) / name
         cfg = dataclasses.replace(cfg, train=dataclasses.replace(cfg.train,
                                                                  run_dir=str(run_dir)))
         result = imitate(cfg, run_dir, log=lambda line: print(f"[{name}] {line}", flush=True),
-                         make_head=MAKE_HEAD[name])
+                         make_head=make_head)
         with (run_dir / "metrics.csv").open() as f:
             curve = [[float(r["wall_seconds"]), int(r["env_steps"]),
                       float(r["eval_success_rate"])] for r in csv.DictReader(f)]
 
-    def head_act(p, obs):
-        return result.head.act(p["actor_params"], p["normalizer"], obs)
+    def head_act(head):
+        return lambda p, obs: head.act(p["actor_params"], p["normalizer"], obs)
 
+    teacher = ViaPlanner(make_env(cfg.env), seed=cfg.train.seed)   # imitate's own teacher
+    acts = {t: head_act(result.head if t is None else path_clearance_head(cfg, teacher, t))
+            for t in thresholds}
     run = {"train_seconds": result.wall_seconds, "compile_seconds": result.compile_seconds,
            "env_steps": result.env_steps, "rounds": len(curve),
            "stopped_by": result.stopped_by, "curve": curve}
     # The shield picks servo targets, so it filters the head's residual commands exactly
     # as it does the actor's (mjx_ur5/env/shield.py).
-    return [{"head": name, **actor_row(make_env(cfg.env.replace(shield_margin=margin)),
-                                       head_act, result.policy, seed, num_targets), **run}
-            for margin in shields]
+    return [{"head": name, "threshold": t,
+             **actor_row(make_env(cfg.env.replace(shield_margin=margin)), act,
+                         result.policy, seed, num_targets), **run}
+            for t, act in acts.items() for margin in shields]
 
 
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--json", type=Path, required=True, help="where to write the results")
     p.add_argument("--scene", default="clutter.xml", help="obstacle scene under scenes/")
-    p.add_argument("--heads", nargs="+", choices=HEADS, default=list(HEADS),
+    p.add_argument("--heads", nargs="+", choices=HEADS, default=["actor", "choice"],
                    help="the networks to train, in turn")
     p.add_argument("--rounds", type=int, default=12, help="DAgger rounds per head")
     p.add_argument("--num-envs", type=int, default=256, help="episodes per round")
@@ -181,8 +261,15 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--shield", type=float, nargs="+", default=[0.0], metavar="MARGIN",
                    help="judge each head's final policy behind the safety shield keeping "
                         "each MARGIN m of clearance (0: without the shield), a row each")
+    p.add_argument("--threshold", type=float, nargs="+", default=[0.03], metavar="M",
+                   help="the path-clearance head acts on the quickest candidate predicted "
+                        "at least M m clear; a row per M (the first also in training)")
     args = p.parse_args(argv)
     margins = shield_margins(p, args.shield)
+    thresholds = list(dict.fromkeys(args.threshold))
+    if "clearance" in args.heads and not args.observe_goal_pose:
+        p.error("the clearance head times its candidates from the goal's pose: add "
+                "--observe-goal-pose")
     parser = build_parser("imitation heads", jax.default_backend())
     try:
         cfg = config_from_args(parser.parse_args(train_argv(args)), jax.default_backend())
@@ -192,12 +279,14 @@ def main(argv: list[str] | None = None) -> int:
                 "date": datetime.date.today().isoformat(),
                 "versions": versions(TRAINING_PACKAGES), "scene": args.scene,
                 "settings": {"train_argv": train_argv(args), "seed": args.seed,
-                             "num_targets": args.num_targets, "shield": margins},
+                             "num_targets": args.num_targets, "shield": margins,
+                             "threshold": thresholds},
                 "runs": []}
     args.json.parent.mkdir(parents=True, exist_ok=True)
     for name in args.heads:
         try:
-            rows = run_head(name, cfg, args.seed, args.num_targets, tuple(margins))
+            rows = run_head(name, cfg, args.seed, args.num_targets, tuple(margins),
+                            tuple(thresholds))
         except ImitationError as err:   # raised before any training, e.g. no obstacles
             p.error(str(err))
         document["runs"] += rows
@@ -205,6 +294,8 @@ def main(argv: list[str] | None = None) -> int:
         for row in rows:
             behind = f" behind a {row['shield_margin']:g}-m shield" if row["shield_margin"] \
                 else ""
+            if row["threshold"] is not None:
+                behind = f" at {row['threshold']:g} m" + behind
             print(f"{name}{behind}: success {100 * row['success_rate']:.1f}%, collisions "
                   f"{100 * row['collision_rate']:.1f}%, touching "
                   f"{100 * row['recheck_contact_rate']:.1f}% of {args.num_targets} held-out "

@@ -77,11 +77,11 @@ class ViaPlanner(Wrapper):
         self.fractions = jnp.linspace(0.0, 1.0, samples)
         self.margin, self.tolerance, self.drive = margin, tolerance, drive
 
-    def plan(self, state: State) -> tuple[jax.Array, ...]:
-        """(via (n,), goal (n,), index, found, margin) for an episode's first ``state``: the
-        via to command first, its index among the candidates (0: the direct move, whose via
-        is the goal itself; k: offset k - 1), whether any candidate was clear, and the margin
-        the check kept."""
+    def candidates(self, state: State) -> tuple[jax.Array, jax.Array, jax.Array]:
+        """(nodes (N, n), clearance (N,), time (N,)) of the N = ``num_via`` + 1 candidate
+        paths from the servo targets of ``state`` (the direct move first): the pose each
+        commands first (the goal itself for the direct move), the least clearance checked
+        along its legs, and its time (rad of the largest joint move, summed over its legs)."""
         env = self.env
         data = state.pipeline_state
         start = state.info["joint_target"]
@@ -98,16 +98,25 @@ class ViaPlanner(Wrapper):
             return env.clearance(data.qpos.at[env.actuated_qpos_index].set(q), boxes)
 
         # One candidate at a time: the whole set at once would hold N x 2 samples x capsules
-        # x boxes distances per episode of a batch. Every path starts and ends at the same
-        # two poses, so the margin is at most their own clearance (the reset checked both
-        # to be at least collision_margin clear).
+        # x boxes distances per episode of a batch.
+        least_clearance = jax.lax.map(lambda poses: least(jax.vmap(clearance)(poses)), legs)
+        largest = lambda d: jnp.abs(d).max(axis=-1)  # noqa: E731
+        return nodes, least_clearance, largest(nodes - start) + largest(goal - nodes)
+
+    def plan(self, state: State) -> tuple[jax.Array, ...]:
+        """(via (n,), goal (n,), index, found, margin) for an episode's first ``state``: the
+        via to command first, its index among the candidates (0: the direct move, whose via
+        is the goal itself; k: offset k - 1), whether any candidate was clear, and the margin
+        the check kept."""
+        nodes, clearance, time = self.candidates(state)
+        # Every path starts and ends at the same two poses, so the margin is at most their
+        # own clearance (the reset checked both to be at least collision_margin clear).
         margin = jnp.minimum(self.margin, jnp.minimum(state.metrics["clearance"],
                                                       state.info["goal_clearance"]))
-        clear = jax.lax.map(lambda poses: least(jax.vmap(clearance)(poses)), legs) >= margin
-        largest = lambda d: jnp.abs(d).max(axis=-1)  # noqa: E731
-        time_of = jnp.where(clear, largest(nodes - start) + largest(goal - nodes), jnp.inf)
+        clear = clearance >= margin
+        time_of = jnp.where(clear, time, jnp.inf)
         best = jnp.where(clear.any(), jnp.argmin(time_of), 0)
-        return nodes[best], goal, best, clear.any(), margin
+        return nodes[best], state.info["goal_q"], best, clear.any(), margin
 
     def servo_path(self, a: jax.Array, b: jax.Array) -> jax.Array:
         """Poses (..., samples, n) of the servo path from ``a`` to ``b`` (..., n)."""
