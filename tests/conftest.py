@@ -23,10 +23,22 @@ if not os.environ.get("JAX_COMPILATION_CACHE_DIR"):
     os.environ["JAX_COMPILATION_CACHE_DIR"] = tempfile.mkdtemp(prefix="mjx-ur5-tests-xla-")
     atexit.register(shutil.rmtree, os.environ["JAX_COMPILATION_CACHE_DIR"], True)
 
+# The tests compile far more than they run: XLA's CPU backend compiles their programs with
+# LLVM at -O0 and without its expensive passes, which costs run time that these short
+# rollouts barely pay. Appended to the package's own flag (set on import, before any
+# backend starts); a user's XLA_FLAGS are left as they are. Results differ from the
+# optimised programs' at the rounding level only, which the tests' tolerances allow.
+TEST_XLA_FLAGS = "--xla_backend_optimization_level=0 --xla_llvm_disable_expensive_passes=true"
+USER_XLA_FLAGS = "XLA_FLAGS" in os.environ
+import mjx_ur5  # noqa: E402,F401,I001  (sets the CPU fast flag where jaxlib takes it)
+
+if not USER_XLA_FLAGS:
+    os.environ["XLA_FLAGS"] = f"{os.environ.get('XLA_FLAGS', '')} {TEST_XLA_FLAGS}".strip()
+
 import jax  # noqa: E402
-import numpy as np
-import pytest
-from support import (
+import numpy as np  # noqa: E402
+import pytest  # noqa: E402
+from support import (  # noqa: E402
     NUM_ENVS,
     ROLLOUT_STEPS,
     Batch,
@@ -36,7 +48,7 @@ from support import (
     rollout,
 )
 
-from mjx_ur5.env import make_env
+from mjx_ur5.env import make_env  # noqa: E402
 
 
 @pytest.fixture(scope="session")

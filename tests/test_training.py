@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import csv
 import dataclasses
+import functools
 import hashlib
 import itertools
 import json
@@ -430,22 +431,26 @@ def test_n_step_iteration_stores_the_summed_returns(tiny_env):
                             state.buffer.data)
 
     one, two = run(1), run(2)
-    np.testing.assert_array_equal(one.obs, two.obs)     # the same trajectories
+    # The same trajectories; the two programs are compiled apart, so to rounding (an
+    # episode's reset moves the observation by far more).
+    same = functools.partial(np.testing.assert_allclose, rtol=0, atol=1e-6)
+    same(one.obs, two.obs)
     following = np.concatenate([one.obs[:, 1:], np.concatenate(
         [one.obs[1:, :1], np.full_like(one.obs[:1, :1], np.nan)])], axis=1)
-    ended = ~np.all(following == one.next_obs, axis=-1) | (one.discount == 0)
+    ended = ~np.all(np.isclose(following, one.next_obs, rtol=0, atol=1e-6), axis=-1) | \
+        (one.discount == 0)
     checked = 0
     for j, t, i in itertools.product(range(one.reward.shape[0]), range(k), range(n)):
         if t == k - 1 or ended[j, t, i]:
             assert two.reward[j, t, i] == pytest.approx(one.reward[j, t, i], rel=1e-6)
             assert two.discount[j, t, i] == one.discount[j, t, i]
-            np.testing.assert_array_equal(two.next_obs[j, t, i], one.next_obs[j, t, i])
+            same(two.next_obs[j, t, i], one.next_obs[j, t, i])
         else:
             checked += 1
             assert two.reward[j, t, i] == pytest.approx(
                 one.reward[j, t, i] + gamma * one.reward[j, t + 1, i], rel=1e-5, abs=1e-7)
             assert two.discount[j, t, i] == pytest.approx(gamma * one.discount[j, t + 1, i])
-            np.testing.assert_array_equal(two.next_obs[j, t, i], one.next_obs[j, t + 1, i])
+            same(two.next_obs[j, t, i], one.next_obs[j, t + 1, i])
     assert checked >= 5, checked
 
 
