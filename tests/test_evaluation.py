@@ -132,8 +132,9 @@ def test_still_policy_fails_everywhere_and_keeps_its_distance(env, still_eval):
 def test_targets_are_the_ompl_sweeps_and_depend_only_on_the_seed(env, episodes, ik_eval,
                                                                  still_eval):
     targets = np.asarray(ik_eval.trajectory.target)
-    np.testing.assert_array_equal(targets, episodes["target"])
-    np.testing.assert_array_equal(still_eval.trajectory.target, targets)
+    # The same targets, drawn by programs compiled apart: equal to rounding (m).
+    np.testing.assert_allclose(targets, episodes["target"], rtol=0, atol=1e-6)
+    np.testing.assert_allclose(still_eval.trajectory.target, targets, rtol=0, atol=1e-6)
     np.testing.assert_allclose(ik_eval.trajectory.joint_angles[0], episodes["start_q"][:, :4],
                                atol=1e-6)
     np.testing.assert_array_equal(target_set_keys(SEED, 10), target_set_keys(SEED, 24)[:10])

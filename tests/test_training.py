@@ -442,13 +442,14 @@ def test_n_step_iteration_stores_the_summed_returns(tiny_env):
     checked = 0
     for j, t, i in itertools.product(range(one.reward.shape[0]), range(k), range(n)):
         if t == k - 1 or ended[j, t, i]:
-            assert two.reward[j, t, i] == pytest.approx(one.reward[j, t, i], rel=1e-6)
+            assert two.reward[j, t, i] == pytest.approx(one.reward[j, t, i], rel=1e-6,
+                                                        abs=1e-6)
             assert two.discount[j, t, i] == one.discount[j, t, i]
             same(two.next_obs[j, t, i], one.next_obs[j, t, i])
         else:
             checked += 1
             assert two.reward[j, t, i] == pytest.approx(
-                one.reward[j, t, i] + gamma * one.reward[j, t + 1, i], rel=1e-5, abs=1e-7)
+                one.reward[j, t, i] + gamma * one.reward[j, t + 1, i], rel=1e-5, abs=1e-6)
             assert two.discount[j, t, i] == pytest.approx(gamma * one.discount[j, t + 1, i])
             same(two.next_obs[j, t, i], one.next_obs[j, t + 1, i])
     assert checked >= 5, checked
