@@ -21,8 +21,8 @@ in this process:
   fitted by squared error to the least clearance the planner's check finds along it
   (``ViaPlanner.candidates``); it acts by the planner's own rule on its predictions, the
   quickest candidate predicted at least ``--threshold`` clear. Where the choice head learns
-  which candidate the planner picks, this one learns why: 65 clearances per state, not one
-  index, and a threshold above the planner's margin buys room for its errors.
+  which candidate the planner picks, this one learns what the pick rests on: 65 clearances
+  per labelled state, not one index.
 
 Each run's last policy is then judged as ``benchmarks/obstacles.py`` judges a policy
 (``actor_row``: ``evaluate`` on ``valid_target_set_keys(env, --seed, --num-targets)`` with
@@ -136,9 +136,9 @@ def path_clearance_head(cfg: RunConfig, teacher: ViaPlanner,
     the planner's check finds along it from the state's servo targets (capped at
     ``CLEARANCE_CAP``), one output each, as ``choice_head``'s layers give one logit each;
     fitted by squared error to the planner's checks (``ViaPlanner.candidates``) at every
-    labelled state. It acts as the planner does on its own
-    predictions: the quickest candidate predicted at least ``threshold`` clear, or where
-    none is, the one predicted clearest, and commands that candidate's offset. Needs the
+    labelled state. It acts as the planner does, on its own predictions: the quickest
+    candidate predicted at least ``threshold`` clear, or where none is, the one predicted
+    clearest, and commands that candidate's offset. Needs the
     'residual' action mode and ``observe_goal_pose`` (the goal pose's move from the arm, the
     observation's last n values, gives each candidate's time)."""
     if cfg.env.action_mode != "residual" or not cfg.env.observe_goal_pose:
@@ -193,6 +193,11 @@ def train_argv(args) -> list[str]:
     return argv
 
 
+def head_act(head: ImitationHead):
+    """``head``'s deterministic policy as ``evaluate`` calls it: (policy, obs) -> actions."""
+    return lambda policy, obs: head.act(policy["actor_params"], policy["normalizer"], obs)
+
+
 def run_head(name: str, cfg: RunConfig, seed: int, num_targets: int,
              shields: tuple[float, ...] = (0.0,),
              thresholds: tuple[float, ...] = (0.03,)) -> list[dict]:
@@ -204,7 +209,7 @@ def run_head(name: str, cfg: RunConfig, seed: int, num_targets: int,
         def make_head(c, teacher):
             return path_clearance_head(c, teacher, thresholds[0])
     else:
-        make_head, thresholds = MAKE_HEAD[name], (None,)
+        make_head = MAKE_HEAD[name]
     with tempfile.TemporaryDirectory() as scratch:
         run_dir = Path(scratch) / name
         cfg = dataclasses.replace(cfg, train=dataclasses.replace(cfg.train,
@@ -215,12 +220,11 @@ def run_head(name: str, cfg: RunConfig, seed: int, num_targets: int,
             curve = [[float(r["wall_seconds"]), int(r["env_steps"]),
                       float(r["eval_success_rate"])] for r in csv.DictReader(f)]
 
-    def head_act(head):
-        return lambda p, obs: head.act(p["actor_params"], p["normalizer"], obs)
-
-    teacher = ViaPlanner(make_env(cfg.env), seed=cfg.train.seed)   # imitate's own teacher
-    acts = {t: head_act(result.head if t is None else path_clearance_head(cfg, teacher, t))
-            for t in thresholds}
+    heads = {None: result.head}
+    if name == "clearance":   # the one network, acting at each threshold
+        teacher = ViaPlanner(make_env(cfg.env), seed=cfg.train.seed)   # imitate's own teacher
+        heads = {t: path_clearance_head(cfg, teacher, t) for t in thresholds}
+    acts = {t: head_act(head) for t, head in heads.items()}
     run = {"train_seconds": result.wall_seconds, "compile_seconds": result.compile_seconds,
            "env_steps": result.env_steps, "rounds": len(curve),
            "stopped_by": result.stopped_by, "curve": curve}

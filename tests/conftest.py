@@ -1,8 +1,8 @@
 """Session fixtures: each environment is built, and each of its functions jit-compiled, once.
 
-Compilation dominates the cost of these tests on a 2-core CPU (~7 s for a single-env step,
-~25 s for a batched reset + step), so every test shares the same few compiled functions, with
-the same shapes, and the batched rollouts that several tests inspect are run once per session.
+Compilation dominates the cost of these tests on a 2-core CPU, so every test shares the same
+few compiled functions, with the same shapes, and the batched rollouts that several tests
+inspect are run once per session.
 """
 
 from __future__ import annotations
@@ -27,7 +27,8 @@ if not os.environ.get("JAX_COMPILATION_CACHE_DIR"):
 # LLVM at -O0 and without its expensive passes, which costs run time that these short
 # rollouts barely pay. Appended to the package's own flag (set on import, before any
 # backend starts); a user's XLA_FLAGS are left as they are. Results differ from the
-# optimised programs' at the rounding level only, which the tests' tolerances allow.
+# optimised programs' by rounding (which training carries on), and tests that compare two
+# programs compiled apart allow for it (docs/design.md, "Tests").
 TEST_XLA_FLAGS = "--xla_backend_optimization_level=0 --xla_llvm_disable_expensive_passes=true"
 USER_XLA_FLAGS = "XLA_FLAGS" in os.environ
 import mjx_ur5  # noqa: E402,F401,I001  (sets the CPU fast flag where jaxlib takes it)
