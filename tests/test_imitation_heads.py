@@ -100,6 +100,7 @@ def test_benchmark_writes_a_row_per_head(tmp_path):
         with pytest.raises(SystemExit):
             imitation_heads.main(["--json", str(out), *bad])
 
+
 def test_path_clearance_head_labels_times_and_choice():
     """Labels are the planner's per-candidate clearances, capped and scaled; candidate times
     match the planner's at a reset (arm at its servo targets) wherever the via is not

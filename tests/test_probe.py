@@ -104,9 +104,9 @@ def test_training_is_the_same_with_the_probe(env, inline_run):
             a, b = np.asarray(a), np.asarray(b)
             if np.issubdtype(a.dtype, np.floating):
                 # The two programs are compiled apart and round differently, and training
-                # carries that on (to ~2e-4 after these iterations at the tests' -O0). A
-                # probe that changed training would change far more: a key it consumed
-                # (compared exactly below) would give other trajectories altogether.
+                # carries that on from update to update. A probe that changed training
+                # would change far more: a key it consumed (compared exactly below) would
+                # give other trajectories altogether.
                 np.testing.assert_allclose(a, b, rtol=1e-3, atol=1e-4, err_msg=name)
             else:
                 np.testing.assert_array_equal(a, b, err_msg=name)
