@@ -87,8 +87,8 @@ def choice_head(cfg: RunConfig, teacher: ViaPlanner) -> ImitationHead:
     """One logit per candidate of ``teacher`` (module doc); 'residual' action mode only,
     where candidate k's command is its fixed offset from the goal."""
     if cfg.env.action_mode != "residual":
-        raise ValueError("the choice head commands offsets from the goal: it needs "
-                         f"--action-mode residual, not {cfg.env.action_mode!r}")
+        raise ImitationError("the choice head commands offsets from the goal: it needs "
+                             f"--action-mode residual, not {cfg.env.action_mode!r}")
     n = teacher.action_size
     # Candidate 0: the goal itself (residual 0); k: offset k - 1 (the env clips the target
     # to the allowable ranges, as the planner's clipped via).
@@ -138,13 +138,13 @@ def path_clearance_head(cfg: RunConfig, teacher: ViaPlanner,
     fitted by squared error to the planner's checks (``ViaPlanner.candidates``) at every
     labelled state. It acts as the planner does, on its own predictions: the quickest
     candidate predicted at least ``threshold`` clear, or where none is, the one predicted
-    clearest, and commands that candidate's offset. Needs the
-    'residual' action mode and ``observe_goal_pose`` (the goal pose's move from the arm, the
-    observation's last n values, gives each candidate's time)."""
+    clearest, and commands that candidate's offset. Needs the 'residual' action mode and
+    ``observe_goal_pose`` (the goal pose's move from the arm, the observation's last n
+    values, gives each candidate's time); raises ``ImitationError`` otherwise."""
     if cfg.env.action_mode != "residual" or not cfg.env.observe_goal_pose:
-        raise ValueError("the path-clearance head commands offsets from the goal and times "
-                         "them from the goal's pose: it needs --action-mode residual and "
-                         "--observe-goal-pose")
+        raise ImitationError("the path-clearance head commands offsets from the goal and "
+                             "times them from the goal's pose: it needs --action-mode "
+                             "residual and --observe-goal-pose")
     n = teacher.action_size
     offsets = jnp.concatenate([jnp.zeros((1, n)), teacher.offsets])     # (N, n), direct first
     table = offsets / cfg.env.residual_range
@@ -271,9 +271,6 @@ def main(argv: list[str] | None = None) -> int:
     args = p.parse_args(argv)
     margins = shield_margins(p, args.shield)
     thresholds = list(dict.fromkeys(args.threshold))
-    if "clearance" in args.heads and not args.observe_goal_pose:
-        p.error("the clearance head times its candidates from the goal's pose: add "
-                "--observe-goal-pose")
     parser = build_parser("imitation heads", jax.default_backend())
     try:
         cfg = config_from_args(parser.parse_args(train_argv(args)), jax.default_backend())
@@ -291,7 +288,8 @@ def main(argv: list[str] | None = None) -> int:
         try:
             rows = run_head(name, cfg, args.seed, args.num_targets, tuple(margins),
                             tuple(thresholds))
-        except ImitationError as err:   # raised before any training, e.g. no obstacles
+        except ImitationError as err:   # raised before any training: no obstacles, or a
+            # head the settings do not serve (the clearance head without the goal pose)
             p.error(str(err))
         document["runs"] += rows
         args.json.write_text(json.dumps(document, indent=1))   # after each head
