@@ -158,10 +158,12 @@ def path_clearance_head(cfg: RunConfig, teacher: ViaPlanner,
     def act(params, normalizer, obs):
         return table[choose(*predict(params, normalizer, obs), threshold)]
 
-    def label_of(state):
+    def start_label_of(state):   # reads no plan: a state of the env's own reset will do
         _, clearance, _ = teacher.candidates(state)
-        return jnp.clip(clearance, -CLEARANCE_CAP, CLEARANCE_CAP) / CLEARANCE_CAP, \
-            teacher.command(state)
+        return jnp.clip(clearance, -CLEARANCE_CAP, CLEARANCE_CAP) / CLEARANCE_CAP
+
+    def label_of(state):
+        return start_label_of(state), teacher.command(state)
 
     def loss_fn(params, normalizer, obs, label):
         clearance, _ = predict(params, normalizer, obs)
@@ -169,7 +171,7 @@ def path_clearance_head(cfg: RunConfig, teacher: ViaPlanner,
 
     return ImitationHead(init=lambda key: net.init(key, jnp.zeros((1, teacher.observation_size))),
                          act=act, label_of=label_of, loss_fn=loss_fn,
-                         label_shape=(offsets.shape[0],))
+                         label_shape=(offsets.shape[0],), start_label_of=start_label_of)
 
 
 MAKE_HEAD = {"actor": actor_head, "choice": choice_head, "clearance": path_clearance_head}

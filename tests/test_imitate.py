@@ -88,6 +88,30 @@ def test_round_with_the_planner_driving_is_the_planners_episodes():
         TrainConfig(imitation_starts=-1)
 
 
+def test_starts_of_a_head_without_a_plan_come_from_the_envs_reset():
+    """A head with ``start_label_of`` has its labelled starts reset by the env itself (no
+    plan) and labelled by that function: the rows are the env's resets of the round's third
+    key, whose observations are the planner's resets' too."""
+    starts = 3
+    cfg = _config(TINY + ["--imitation-starts", str(starts), "--num-envs", "2",
+                          "--episode-length", "5"])
+    env = make_env(cfg.env)
+    teacher = ViaPlanner(env, seed=cfg.train.seed)
+    head = dataclasses.replace(actor_head(cfg, teacher),
+                               start_label_of=lambda state: state.info["goal_q"])
+    params = head.init(jax.random.PRNGKey(0))
+    key = jax.random.PRNGKey(3)
+    obs, label, alive, _ = make_collect(teacher, cfg, head)(
+        params, Normalizer.create(env.observation_size), key, 1.0)
+    rows = 2 * 5
+    assert len(obs) == len(label) == len(alive) == rows + starts
+    keys = jax.random.split(jax.random.split(key, 3)[2], starts)
+    first = jax.vmap(env.reset)(keys)
+    np.testing.assert_allclose(label[rows:], first.info["goal_q"], atol=1e-6)
+    np.testing.assert_allclose(obs[rows:], jax.vmap(teacher.reset)(keys).obs, atol=1e-6)
+    np.testing.assert_array_equal(alive[rows:], 1.0)
+
+
 def test_fit_moves_the_actor_onto_its_labels():
     """The fit lowers the squared error to a fixed labelled set, drawing only from its first
     ``count`` rows (the rest of the arrays, labelled far off, never pull the actor)."""

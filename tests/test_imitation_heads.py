@@ -119,6 +119,9 @@ def test_path_clearance_head_labels_times_and_choice():
     cap = imitation_heads.CLEARANCE_CAP
     np.testing.assert_allclose(label, np.clip(clearance, -cap, cap) / cap, atol=1e-6)
     assert np.abs(np.asarray(label)).max() <= 1.0
+    # The labelled starts' labels need no plan: the env's own reset gives the same.
+    plain = jax.vmap(env.reset)(jax.random.split(jax.random.PRNGKey(4), 3))
+    np.testing.assert_allclose(jax.vmap(head.start_label_of)(plain), label, atol=1e-6)
     np.testing.assert_allclose(command, jax.vmap(teacher.command)(states), atol=0)
     # The planner's first command is its quickest candidate kept >= its margin clear.
     margin = np.asarray(states.info["via_margin"])[:, None]

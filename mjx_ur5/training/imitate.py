@@ -74,7 +74,10 @@ class ImitationHead:
     normalizer, obs (B, obs)) -> actions (B, n)``; ``label_of(state) -> (label, command)``
     for one env's state (what the step is labelled with and the action that label stands
     for); ``loss_fn(params, normalizer, obs, labels) -> scalar``; ``label_shape`` and
-    ``label_dtype`` of one label. ``actor_head`` is what ``--teacher`` runs fit."""
+    ``label_dtype`` of one label. ``start_label_of(state) -> label``, where given, labels the
+    labelled starts (``imitation_starts``) from the env's own reset, without the planner's
+    plan: a head whose labels do not read the plan saves planning starts that are never run.
+    ``actor_head`` is what ``--teacher`` runs fit."""
 
     init: Callable
     act: Callable
@@ -82,6 +85,7 @@ class ImitationHead:
     loss_fn: Callable
     label_shape: tuple[int, ...]
     label_dtype: type = np.float32
+    start_label_of: Callable | None = None
 
 
 def actor_head(cfg: RunConfig, teacher: ViaPlanner) -> ImitationHead:
@@ -152,9 +156,15 @@ def make_collect(teacher: ViaPlanner, cfg: RunConfig, head: ImitationHead | None
         obs, label = obs.reshape(-1, obs.shape[-1]), label.reshape(-1, *label.shape[2:])
         alive = alive.reshape(-1)
         if starts:   # labelled first states of episodes that are not run
-            first = jax.vmap(teacher.reset)(jax.random.split(k_starts, starts))
+            keys = jax.random.split(k_starts, starts)
+            if head.start_label_of is None:
+                first = jax.vmap(teacher.reset)(keys)
+                first_label = jax.vmap(head.label_of)(first)[0]
+            else:    # the planner's reset is the env's plus a plan these labels do not read
+                first = jax.vmap(env.reset)(keys)
+                first_label = jax.vmap(head.start_label_of)(first)
             obs = jnp.concatenate([obs, first.obs])
-            label = jnp.concatenate([label, jax.vmap(head.label_of)(first)[0]])
+            label = jnp.concatenate([label, first_label])
             alive = jnp.concatenate([alive, jnp.ones(starts)])
         return obs, label, alive, {k: v.sum() for k, v in counts.items()}
 
