@@ -11,7 +11,10 @@ scene gets OMPL rows only) on the held-out set ``valid_target_set_keys(env, --se
 - the policy (``eval.py``'s evaluation): success, pose success, the env's collision rate, the
   dense C MuJoCo re-check of every executed path, and time per query = the jit'd batch-1
   latency of one action times the episode's mean steps (a policy answers a query one
-  action at a time);
+  action at a time); the episodes that ran out of time, and of those the ones that ended
+  at rest (stalled: a shield that keeps holding a policy's steps stalls it); and pose
+  success apart on the episodes where the via-pose planner detours and where it moves
+  directly (which episodes need a detour at all);
 - the direct move (``baselines.direct``: the tool-down IK pose commanded at once, no
   planning), judged as the policy is: how many episodes need planning at all;
 - the via-pose planner (``baselines.via``: the direct move or a detour through one via pose,
@@ -30,7 +33,8 @@ Output: {"benchmark": "obstacles", "device", "date", "versions", "seed", "scenes
 [{"scene", "num_targets", "env_steps_per_s", "free_space_env_steps_per_s", "sps_ratio",
 "env_steps_per_s_reset_all", "sps_envs",
 "rows": [{"method", "success_rate", "pose_success_rate", "collision_rate",
-"recheck_contact_rate", "seconds_per_query", "train_seconds", ...}]}]}.
+"recheck_contact_rate", "seconds_per_query", "train_seconds", "timeout_rate",
+"stalled_rate", "pose_success_rate_detoured", "pose_success_rate_direct", ...}]}]}.
 """
 
 from __future__ import annotations
@@ -60,6 +64,7 @@ from mjx_ur5.baselines.via import NAME as VIA  # noqa: E402
 from mjx_ur5.baselines.via import ViaPlanner, via_actor  # noqa: E402
 from mjx_ur5.env import AutoResetVmap, default_reset_slots, make_env  # noqa: E402
 from mjx_ur5.env.shield import Shield  # noqa: E402
+from mjx_ur5.env.targets import valid_target_set_keys  # noqa: E402
 from mjx_ur5.evaluation.evaluate import checkpoint_actor, evaluate  # noqa: E402
 from mjx_ur5.evaluation.policy import load_policy  # noqa: E402
 
@@ -119,10 +124,22 @@ def shield_latency(shield: Shield, calls: int = 200) -> float:
                              jnp.zeros(shield.action_size, jnp.float32), calls=calls)
 
 
-def actor_row(env, act, params, seed: int, num_targets: int) -> dict[str, Any]:
+def planner_detours(scene: str, seed: int, num_targets: int) -> np.ndarray:
+    """(num_targets,) whether the via-pose planner, with its defaults, plans a detour (not
+    the direct move) for each episode of the scene's held-out set."""
+    env = make_env(scene=scene)
+    keys = valid_target_set_keys(env, seed, num_targets)
+    index = jax.jit(jax.vmap(lambda k: ViaPlanner(env).reset(k).info["via_index"]))(keys)
+    return np.asarray(index) > 0
+
+
+def actor_row(env, act, params, seed: int, num_targets: int,
+              detoured: np.ndarray | None = None) -> dict[str, Any]:
     """The measures of deterministic actor ``act`` on the held-out set (``evaluate``, the
     dense C MuJoCo re-check included) in ``env``, which may be a ``Shield``; time per query =
-    batch-1 latency (the shield's included) x mean steps."""
+    batch-1 latency (the shield's included) x mean steps. With ``detoured``
+    (``planner_detours`` of the same set), pose success apart on the episodes where the
+    planner detours and where it moves directly."""
     shield = env if isinstance(env, Shield) else None
     result = evaluate(env, act, params, seed, num_targets)
     m = result.per_episode
@@ -145,6 +162,14 @@ def actor_row(env, act, params, seed: int, num_targets: int) -> dict[str, Any]:
         "jerk_rms_median": float(np.nanmedian(m["jerk_rms"])),
         "eval_rollout_seconds": result.rollout_seconds,
         "steps_mean": float(m["steps"].mean()),
+        "timeout_rate": float(m["timed_out"].mean()),
+        "stalled_rate": float(m["stalled"].mean()),
+        **({} if detoured is None else {
+            "detoured_episodes": int(detoured.sum()),
+            "pose_success_rate_detoured":
+                float(m["pose_success"][detoured].mean()) if detoured.any() else None,
+            "pose_success_rate_direct":
+                float(m["pose_success"][~detoured].mean()) if not detoured.all() else None}),
     }
 
 
@@ -157,9 +182,10 @@ def shield_margins(parser: argparse.ArgumentParser, margins: list[float]) -> lis
 
 
 def policy_row(run_dir: Path, scene: str, seed: int, num_targets: int,
-               shield_margin: float = 0.0) -> dict[str, Any]:
+               shield_margin: float = 0.0, detoured: np.ndarray | None = None
+               ) -> dict[str, Any]:
     """The run's policy on the held-out set, behind the shield of ``shield_margin`` (0: its
-    own env's setting)."""
+    own env's setting); ``detoured`` as for ``actor_row``."""
     policy = load_policy(run_dir)
     if Path(policy.config.env.scene).name != Path(scene).name:
         raise SystemExit(f"error: {run_dir} was trained on {policy.config.env.scene!r}, "
@@ -174,7 +200,7 @@ def policy_row(run_dir: Path, scene: str, seed: int, num_targets: int,
         if policy.config.train.teacher else policy.algo
     method = learned + (" + shield" if isinstance(env, Shield) else "")
     row = {"method": method, "checkpoint": str(policy.path), "env_steps": policy.step,
-           **actor_row(env, act, params, seed, num_targets),
+           **actor_row(env, act, params, seed, num_targets, detoured),
            "train_seconds": summary.get("wall_seconds")}
     return row
 
@@ -188,12 +214,13 @@ def _trained_shield(run_dir: Path) -> float:
 
 
 def direct_row(scene: str, seed: int, num_targets: int,
-               shield_margin: float = 0.0) -> dict[str, Any]:
+               shield_margin: float = 0.0, detoured: np.ndarray | None = None
+               ) -> dict[str, Any]:
     """The no-planning baseline (``baselines.direct``) on the scene's default env."""
     env = make_env(scene=scene, shield_margin=shield_margin)
     act, params = direct_actor(env)
     method = DIRECT + (" + shield" if shield_margin else "")
-    return {"method": method, **actor_row(env, act, params, seed, num_targets),
+    return {"method": method, **actor_row(env, act, params, seed, num_targets, detoured),
             "train_seconds": None}
 
 
@@ -287,13 +314,15 @@ def main(argv: list[str] | None = None) -> int:
     def scene_rows(scene: str, run_dir: Path | None) -> list[dict[str, Any]]:
         """The scene's rows: the run's policy, the direct move, the via planner, OMPL."""
         rows = []
+        detoured = planner_detours(scene, args.seed, args.num_targets)
         # A run trained behind the shield keeps it in its env config: judged once, so.
         run_margins = [0.0] if run_dir is not None and _trained_shield(run_dir) else margins
         for margin in run_margins if run_dir is not None else []:
-            rows.append(policy_row(run_dir, scene, args.seed, args.num_targets, margin))
+            rows.append(policy_row(run_dir, scene, args.seed, args.num_targets, margin,
+                                   detoured))
         if scene not in direct_rows:
-            direct_rows[scene] = [direct_row(scene, args.seed, args.num_targets, margin)
-                                  for margin in margins]
+            direct_rows[scene] = [direct_row(scene, args.seed, args.num_targets, margin,
+                                             detoured) for margin in margins]
         rows += direct_rows[scene]
         if args.via_planner:
             if scene not in via_rows:

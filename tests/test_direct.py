@@ -60,8 +60,18 @@ def test_obstacles_benchmark_reports_the_direct_move(tmp_path):
     assert row["shield_margin"] is None
     for r in (row, shielded):
         assert 0.0 <= r["pose_success_rate"] <= r["success_rate"] <= 1.0
-        assert r["success_rate"] + r["collision_rate"] <= 1.0 + 1e-9
+        # An episode arrives, collides or runs out of time; some of the last stall.
+        assert r["success_rate"] + r["collision_rate"] + r["timeout_rate"] == \
+            pytest.approx(1.0, abs=1e-9)
+        assert 0.0 <= r["stalled_rate"] <= r["timeout_rate"]
+        # Pose success apart on the planner's detours and direct moves adds up to the whole.
+        k = r["detoured_episodes"]
+        parts = [(k, r["pose_success_rate_detoured"]), (8 - k, r["pose_success_rate_direct"])]
+        assert sum(n * rate for n, rate in parts if n) / 8 == \
+            pytest.approx(r["pose_success_rate"], abs=1e-9)
         assert r["seconds_per_query"] > 0
+    assert row["detoured_episodes"] == shielded["detoured_episodes"]
+    assert "detoured_episodes" not in via
     assert shielded["method"] == NAME + " + shield" and shielded["shield_margin"] == 0.01
     assert shielded["collision_rate"] == 0.0 and shielded["recheck_contact_rate"] == 0.0
     # The via-pose planner's row: its plan's time is part of each query's.

@@ -217,6 +217,31 @@ def test_failure_breakdown_bins_by_start_distance_and_names_the_failures():
     assert "median 110 mm, max 200 mm" in text[1]
 
 
+def test_stalled_episodes_timed_out_at_rest():
+    """An episode stalls when it timed out and no joint moved more than STALL_RAD over its
+    last STALL_STEPS steps: one at rest, one still moving (one joint by 0.02 rad), one at
+    rest that did not time out, one that moved early and then rested for the whole window."""
+    T, w = 30, metrics.STALL_STEPS
+    q = np.zeros((T + 1, 4, 4))
+    q[:, 1, 2] = np.linspace(0.0, 0.02 * T / w, T + 1)      # 0.02 rad per window: moving
+    q[: T - w, 3, 0] = np.linspace(-1.0, 0.5, T - w)        # moved, then held from T - w on
+    q[T - w:, 3, 0] = 0.5 + 0.5 * metrics.STALL_RAD
+    timed_out = np.array([True, True, False, True])
+    assert metrics.stalled(q, timed_out).tolist() == [True, False, False, True]
+    # A trajectory shorter than the window is measured from its start.
+    assert metrics.stalled(q[:5], timed_out).tolist() == [True, True, False, False]
+    per_episode = {
+        "success": np.array([False, False, True, False]),
+        "initial_distance": np.array([0.2, 0.4, 0.5, 0.9]),
+        "final_orientation_angle_deg": np.zeros(4), "limit_stops": np.zeros(4),
+        "final_distance": np.array([0.3, 0.2, 0.01, 0.4]),
+        "timed_out": timed_out, "stalled": metrics.stalled(q, timed_out)}
+    out = metrics.failure_breakdown(per_episode)
+    assert (out["failures"], out["timed_out"], out["stalled"]) == (3, 3, 2)
+    assert "3 ran out of time without arriving or colliding; 2 of them ended at rest" in \
+        "\n".join(report.failure_lines(out))
+
+
 def test_pose_failures_are_named_far_tilted_or_both():
     # Hand-built episodes, o_th = 0.1: (arrived, pose success, final |o_e - o_d|).
     per_episode = {

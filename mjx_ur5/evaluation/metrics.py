@@ -21,13 +21,17 @@ episodes with them, so the planner and the learned policy share one definition.
   limit_excess_max        largest angle by which an actuated joint left its allowable range, rad
   limit_excess_steps      samples with some actuated joint outside its allowable range
   ee_path_length          length of the end effector's path, m
+  timed_out               ran to the time limit without arriving or colliding
+  stalled                 timed out with the arm at rest: no actuated joint moved more than
+                          ``STALL_RAD`` over the last ``STALL_STEPS`` control steps (a
+                          policy whose steps a safety shield keeps holding stalls so)
   success intervals       Wilson score interval (95% by default)
   trials                  success over the first 10 / 20 / 40 episodes (the paper's Table 1)
 
 ``failure_breakdown`` says where the failures are: success by start distance (how far the end
 effector starts from its target), and how many failed episodes end with the tool flipped
-(pointing above the horizontal, more than 90 degrees from down: the arm went over the top) or
-pushed against a joint's hard stop.
+(pointing above the horizontal, more than 90 degrees from down: the arm went over the top),
+pushed against a joint's hard stop, timed out, or stalled.
 """
 
 from __future__ import annotations
@@ -134,6 +138,20 @@ def path_length(points: np.ndarray, steps: np.ndarray | None = None):
     return np.where(alive_samples(len(segments), np.asarray(steps) - 1), segments, 0.0).sum(0)
 
 
+STALL_STEPS = 20    # control steps over which a timed-out episode's motion is measured
+STALL_RAD = 0.01    # rad: the largest joint moving less than this over them is at rest
+
+
+def stalled(q: np.ndarray, timed_out: np.ndarray, window: int = STALL_STEPS,
+            tol: float = STALL_RAD) -> np.ndarray:
+    """(B,) whether each ``timed_out`` episode of actuated angles ``q`` (T + 1, B, n) ended
+    at rest: every joint within ``tol`` rad of where it was ``window`` steps before the end."""
+    q = np.asarray(q, np.float64)
+    back = max(0, q.shape[0] - 1 - window)
+    moved = np.abs(q[-1] - q[back]).max(axis=-1)
+    return np.asarray(timed_out, bool) & (moved < tol)
+
+
 def at_step(x: np.ndarray, steps: np.ndarray) -> np.ndarray:
     """``x[steps[b], b, ...]`` for every episode b; ``x`` (T + 1, B, ...)."""
     x = np.asarray(x)
@@ -157,6 +175,10 @@ def episode_metrics(traj, env_cfg) -> dict[str, np.ndarray]:
     excess_max, excess_steps = limit_excess(q, env_cfg.allowable_low, env_cfg.allowable_high,
                                             steps)
     final_orientation = at_step(traj.orientation_error, steps).astype(np.float64)
+    collision = None if traj.collision is None else np.asarray(traj.collision) > 0.5
+    timed_out = (steps == q.shape[0] - 1) & ~success & ~pose
+    if collision is not None:
+        timed_out &= ~collision
     arrival_tilt = at_step(traj.orientation_error, np.minimum(arrival_steps, steps))
     return {
         "success": success,
@@ -178,8 +200,10 @@ def episode_metrics(traj, env_cfg) -> dict[str, np.ndarray]:
         "limit_excess_steps": excess_steps,
         "limit_stops": np.asarray(traj.limit_stops).astype(np.int64),
         "ee_path_length": path_length(traj.end_effector, steps),
-        **({} if traj.collision is None else {
-            "collision": np.asarray(traj.collision) > 0.5,
+        "timed_out": timed_out,
+        "stalled": stalled(q, timed_out),
+        **({} if collision is None else {
+            "collision": collision,
             "min_clearance": np.asarray(traj.min_clearance, np.float64)}),
     }
 
@@ -246,8 +270,9 @@ def failure_breakdown(per_episode: dict[str, np.ndarray],
     'pose_successes', 'pose_rate'}, ...] (bins [0, e0), [e0, e1), ..., [e_last, inf), 'to'
     None for the last; rates None for an empty bin), 'failures' (episodes that never arrived),
     'tool_flipped' (of those, ending more than 90 degrees from down), 'limit_stopped' (of
-    those, a hard stop acted), 'final_distance' (``stats`` of their final distances, m) and,
-    given ``orientation_threshold``, 'pose_failures' (``pose_failure_causes``)}.
+    those, a hard stop acted), 'timed_out' and 'stalled' (episodes, where ``per_episode``
+    has them), 'final_distance' (``stats`` of their final distances, m) and, given
+    ``orientation_threshold``, 'pose_failures' (``pose_failure_causes``)}.
     """
     m = per_episode
     success = np.asarray(m["success"], bool)
@@ -273,6 +298,7 @@ def failure_breakdown(per_episode: dict[str, np.ndarray],
         "tool_flipped": int((np.asarray(m["final_orientation_angle_deg"])[failed]
                              > FLIPPED_DEG).sum()),
         "limit_stopped": int((np.asarray(m["limit_stops"])[failed] > 0).sum()),
+        **{k: int(np.asarray(m[k], bool).sum()) for k in ("timed_out", "stalled") if k in m},
         "final_distance": stats(np.asarray(m["final_distance"], np.float64)[failed]),
     }
 

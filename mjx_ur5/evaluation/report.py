@@ -216,6 +216,9 @@ def failure_lines(f: dict) -> list[str]:
                      f"(> {FLIPPED_DEG:.0f} deg from down), a hard stop acted in "
                      f"{f['limit_stopped']}; final distance median {1e3 * d['median']:.0f} mm, "
                      f"max {1e3 * d['max']:.0f} mm")
+    if f.get("timed_out"):
+        lines.append(f"{f['timed_out']} ran out of time without arriving or colliding; "
+                     f"{f['stalled']} of them ended at rest (stalled)")
     return lines
 
 
