@@ -126,10 +126,12 @@ def shield_latency(shield: Shield, calls: int = 200) -> float:
 
 def planner_detours(scene: str, seed: int, num_targets: int) -> np.ndarray:
     """(num_targets,) whether the via-pose planner, with its defaults, plans a detour (not
-    the direct move) for each episode of the scene's held-out set."""
+    the direct move) for each episode of the scene's held-out set, as the scene's default env
+    draws it (a run's set too, unless its env draws targets or boxes otherwise)."""
     env = make_env(scene=scene)
+    planner = ViaPlanner(env)
     keys = valid_target_set_keys(env, seed, num_targets)
-    index = jax.jit(jax.vmap(lambda k: ViaPlanner(env).reset(k).info["via_index"]))(keys)
+    index = jax.jit(jax.vmap(lambda k: planner.reset(k).info["via_index"]))(keys)
     return np.asarray(index) > 0
 
 

@@ -23,8 +23,8 @@ episodes with them, so the planner and the learned policy share one definition.
   ee_path_length          length of the end effector's path, m
   timed_out               ran to the time limit without arriving or colliding
   stalled                 timed out with the arm at rest: no actuated joint moved more than
-                          ``STALL_RAD`` over the last ``STALL_STEPS`` control steps (a
-                          policy whose steps a safety shield keeps holding stalls so)
+                          ``STALL_RAD`` over the last ``STALL_STEPS`` control steps (as
+                          where a safety shield holds every step a policy asks for)
   success intervals       Wilson score interval (95% by default)
   trials                  success over the first 10 / 20 / 40 episodes (the paper's Table 1)
 
