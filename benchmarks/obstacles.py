@@ -312,11 +312,14 @@ def main(argv: list[str] | None = None) -> int:
                 "versions": versions(TRAINING_PACKAGES), "seed": args.seed, "scenes": []}
     direct_rows: dict[str, list[dict[str, Any]]] = {}  # one set per scene, however many runs
     via_rows: dict[str, dict[str, Any]] = {}
+    detours: dict[str, np.ndarray] = {}
 
     def scene_rows(scene: str, run_dir: Path | None) -> list[dict[str, Any]]:
         """The scene's rows: the run's policy, the direct move, the via planner, OMPL."""
         rows = []
-        detoured = planner_detours(scene, args.seed, args.num_targets)
+        if scene not in detours:
+            detours[scene] = planner_detours(scene, args.seed, args.num_targets)
+        detoured = detours[scene]
         # A run trained behind the shield keeps it in its env config: judged once, so.
         run_margins = [0.0] if run_dir is not None and _trained_shield(run_dir) else margins
         for margin in run_margins if run_dir is not None else []:

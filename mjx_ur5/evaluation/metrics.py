@@ -176,7 +176,7 @@ def episode_metrics(traj, env_cfg) -> dict[str, np.ndarray]:
                                             steps)
     final_orientation = at_step(traj.orientation_error, steps).astype(np.float64)
     collision = None if traj.collision is None else np.asarray(traj.collision) > 0.5
-    timed_out = (steps == q.shape[0] - 1) & ~success & ~pose
+    timed_out = (steps == q.shape[0] - 1) & ~success   # pose success is an arrival too
     if collision is not None:
         timed_out &= ~collision
     arrival_tilt = at_step(traj.orientation_error, np.minimum(arrival_steps, steps))
