@@ -101,6 +101,11 @@ class TrainConfig:
     """--teacher via: episode starts per round that are reset and labelled with the
     planner's first command but not run, on top of the num_envs episodes: more examples
     of the choice that decides a detour, at the cost of a reset and a plan each."""
+    imitation_replans: int = 0
+    """--teacher via: episodes re-planned at most per check of the plans (every few steps,
+    ``training.imitate.REPLAN_EVERY``), among those whose plan no longer holds from where
+    their driver took the arm (``ViaPlanner.blocked``), so that their later steps are
+    labelled with a plan from there; 0: each episode keeps the plan made at its start."""
     devices: int = 1
     """Devices to train on, data-parallel: the envs, their observations and the replay buffer
     are split evenly over them, the networks and optimisers replicated, each update samples
@@ -115,9 +120,10 @@ class TrainConfig:
             value = getattr(self, name)
             if not isinstance(value, int) or value < 1:
                 raise ValueError(f"{name} must be a positive integer, got {value!r}")
-        if not isinstance(self.imitation_starts, int) or self.imitation_starts < 0:
-            raise ValueError(f"imitation_starts must be an integer >= 0, got "
-                             f"{self.imitation_starts!r}")
+        for name in ("imitation_starts", "imitation_replans"):
+            value = getattr(self, name)
+            if not isinstance(value, int) or value < 0:
+                raise ValueError(f"{name} must be an integer >= 0, got {value!r}")
         if self.updates_per_step < 0:
             raise ValueError(f"updates_per_step must be >= 0, got {self.updates_per_step}")
         if self.exploration_noise < 0:

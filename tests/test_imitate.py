@@ -112,6 +112,33 @@ def test_starts_of_a_head_without_a_plan_come_from_the_envs_reset():
     np.testing.assert_array_equal(alive[rows:], 1.0)
 
 
+def test_replans_change_the_labels_of_the_networks_episodes_and_nothing_else():
+    """With the network driving every env, re-planning changes only what the steps are
+    labelled with: the same key gives the same observations with ``imitation_replans`` 2
+    as with 0, the first step's labels agree, and later labels differ (the untrained
+    network leaves its plans' paths), with at most 2 re-plans a step."""
+    argv = TINY + ["--scene", "clutter.xml", "--num-envs", "16", "--episode-length", "30"]
+    runs = []
+    for k in (0, 2):
+        cfg = _config(argv + ["--imitation-replans", str(k)])
+        env = make_env(cfg.env)
+        teacher = ViaPlanner(env, seed=cfg.train.seed)
+        params = init_learner(jax.random.PRNGKey(0), cfg.learner, env.observation_size,
+                              env.action_size).actor_params
+        runs.append(make_collect(teacher, cfg)(params, Normalizer.create(env.observation_size),
+                                               jax.random.PRNGKey(4), 0.0))
+    (obs0, label0, alive0, counts0), (obs2, label2, alive2, counts2) = runs
+    np.testing.assert_array_equal(alive0, alive2)
+    np.testing.assert_allclose(obs0, obs2, atol=1e-6)
+    np.testing.assert_allclose(label0[:16], label2[:16], atol=1e-7)
+    live = np.asarray(alive0) > 0
+    assert (np.abs(np.asarray(label0) - np.asarray(label2)).max(-1)[live] > 1e-4).any()
+    assert "replans" not in counts0
+    assert 1 <= int(counts2["replans"]) <= 2 * 30
+    with pytest.raises(ValueError, match="imitation_replans"):
+        TrainConfig(imitation_replans=-1)
+
+
 def test_fit_moves_the_actor_onto_its_labels():
     """The fit lowers the squared error to a fixed labelled set, drawing only from its first
     ``count`` rows (the rest of the arrays, labelled far off, never pull the actor)."""

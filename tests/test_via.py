@@ -104,3 +104,63 @@ def test_planner_refuses_what_it_cannot_plan():
         ViaPlanner(make_env(scene="pillar.xml", action_mode="residual", residual_range=0.5))
     with pytest.raises(ValueError, match="drive"):
         via_actor(ViaPlanner(make_env(scene="pillar.xml")))
+
+
+def _detour_states(planner: ViaPlanner, count: int):
+    """Reset states of clutter episodes whose direct move is not clear (the plan detours),
+    batched, with the direct move's clearance from their start."""
+    states = jax.vmap(planner.reset)(jax.random.split(jax.random.PRNGKey(11), 48))
+    _, clear, _ = jax.vmap(planner.candidates)(states)
+    direct_blocked = np.asarray(clear[:, 0] < states.info["via_margin"])
+    found = np.asarray(states.info["via_found"]) > 0
+    rows = np.nonzero(direct_blocked & found)[0][:count]
+    assert len(rows) == count, "too few detours to test with"
+    return jax.tree.map(lambda a: a[rows], states)
+
+
+def test_a_plan_holds_from_its_start_and_is_made_again_where_it_does_not():
+    """A fresh plan is not blocked: its first leg is the path checked. Commanding the goal
+    straight away (the via skipped, as a network might) is blocked exactly where the direct
+    move was not clear; re-planning that state makes the start's plan again, counted once,
+    and it holds."""
+    planner = ViaPlanner(make_env(scene="clutter.xml", action_mode="residual"))
+    states = _detour_states(planner, 3)
+    assert not np.asarray(jax.vmap(planner.blocked)(states)).any()
+    skipped = states.replace(info=dict(states.info, via_passed=jnp.ones(3)))
+    assert np.asarray(jax.vmap(planner.blocked)(skipped)).all()
+    again = jax.vmap(planner.replan)(skipped)
+    np.testing.assert_array_equal(again.info["via_index"], states.info["via_index"])
+    np.testing.assert_allclose(again.info["via"], states.info["via"], atol=1e-7)
+    np.testing.assert_array_equal(again.info["via_passed"], 0.0)
+    np.testing.assert_array_equal(again.info["via_replans"], 1)
+    np.testing.assert_array_equal(states.info["via_replans"], 0)
+    assert not np.asarray(jax.vmap(planner.blocked)(again)).any()
+
+
+def test_replan_blocked_takes_the_first_k_due_and_waits_out_the_cooldown():
+    """Of four blocked episodes, one ended (not live): with k = 2 the first two live ones
+    are re-planned and the rest left as they were; straight after, with all four blocked
+    again, only the live one not yet re-planned qualifies, the other two being within
+    ``REPLAN_COOLDOWN`` steps of their re-plan."""
+    from mjx_ur5.baselines.via import REPLAN_COOLDOWN, replan_blocked
+
+    planner = ViaPlanner(make_env(scene="clutter.xml", action_mode="residual"))
+    states = _detour_states(planner, 4)
+    step = jnp.full(4, 3, jnp.int32)
+    skipped = states.replace(info=dict(states.info, via_passed=jnp.ones(4), step=step))
+    live = jnp.array([1.0, 0.0, 1.0, 1.0])
+    first, count = jax.jit(replan_blocked, static_argnums=(0, 3))(planner, skipped, live, 2)
+    assert int(count) == 2
+    np.testing.assert_array_equal(first.info["via_replans"], [1, 0, 1, 0])
+    np.testing.assert_array_equal(first.info["via_replanned_at"], [3, 0, 3, 0])
+    np.testing.assert_array_equal(first.info["via_passed"], [0, 1, 0, 1])
+    np.testing.assert_allclose(first.info["via"][1], skipped.info["via"][1])
+    blocked_again = first.replace(info=dict(first.info, via_passed=jnp.ones(4),
+                                            step=step + REPLAN_COOLDOWN - 1))
+    second, count = replan_blocked(planner, blocked_again, live, 4)
+    assert int(count) == 1
+    np.testing.assert_array_equal(second.info["via_replans"], [1, 0, 1, 1])
+    later = blocked_again.replace(info=dict(blocked_again.info, step=step + REPLAN_COOLDOWN))
+    third, count = replan_blocked(planner, later, live, 4)
+    assert int(count) == 3
+    np.testing.assert_array_equal(third.info["via_replans"], [2, 0, 2, 1])

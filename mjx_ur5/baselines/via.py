@@ -31,6 +31,17 @@ path from the arm's pose to the goal is clear (checked after every step). With
 planner as a baseline, through ``evaluate``); with ``drive=False`` the given action moves the
 arm and the plan only labels states (the teacher of ``training.imitate``). Its information
 about the episode is privileged: the servo targets and the boxes' exact poses.
+
+A plan made at the start holds only along its own path. Where another driver (the network
+being taught, or a safety shield that held its steps) has taken the arm off that path, the
+rest of the plan may run through a box: ``blocked`` tells so (the servo path from the present
+servo targets to the node commanded now, checked at ``BLOCK_SAMPLES`` poses, comes within
+half the plan's margin: a path the plan checked keeps the whole margin at its own samples
+and cannot lose half of it between them), and ``replan`` plans again
+from the present state as ``reset`` does from the first, with the margin again at most the
+present pose's own clearance. ``replan_blocked`` does that for a batch of episodes, at most
+``k`` of them per call and each at most once every ``REPLAN_COOLDOWN`` steps, since a plan
+costs ``num_via`` + 1 path checks where the step's own checks cost one or two.
 """
 
 from __future__ import annotations
@@ -48,6 +59,8 @@ REACH = 1.0       # rad: largest offset of a via pose from the goal, per joint
 SAMPLES = 24      # poses checked along each leg, both ends included
 MARGIN = 0.02     # m: clearance every checked pose keeps
 TOLERANCE = 0.05  # rad: the arm this close to the via (every joint) counts as there
+REPLAN_COOLDOWN = 10  # steps: an episode re-planned is not re-planned again sooner
+BLOCK_SAMPLES = 8     # poses checked along the rest of a plan's path, both ends included
 
 
 class ViaPlanner(Wrapper):
@@ -75,6 +88,7 @@ class ViaPlanner(Wrapper):
         n = len(cfg.actuated_joints)
         self.offsets = jnp.asarray(rng.uniform(-reach, reach, (num_via, n)), jnp.float32)
         self.fractions = jnp.linspace(0.0, 1.0, samples)
+        self._block_fractions = jnp.linspace(0.0, 1.0, BLOCK_SAMPLES)
         self.margin, self.tolerance, self.drive = margin, tolerance, drive
 
     def candidates(self, state: State) -> tuple[jax.Array, jax.Array, jax.Array]:
@@ -82,24 +96,30 @@ class ViaPlanner(Wrapper):
         paths from the servo targets of ``state`` (the direct move first): the pose each
         commands first (the goal itself for the direct move), the least clearance checked
         along its legs, and its time (rad of the largest joint move, summed over its legs)."""
+        return self._candidates(state.pipeline_state.qpos, state.info["joint_target"],
+                                state.info["goal_q"], state.info["obstacles"])
+
+    def _candidates(self, qpos, start, goal, boxes, at_once: bool = False):
+        """``candidates`` from the arrays of one episode it reads: its qpos (the joints not
+        actuated), the servo targets, the goal (the reset's collision-free tool-down IK
+        pose) and the boxes; ``at_once`` checks all candidates in one batch rather than one
+        after another (for a few episodes at a time)."""
         env = self.env
-        data = state.pipeline_state
-        start = state.info["joint_target"]
-        goal = state.info["goal_q"]        # the reset's collision-free tool-down IK pose
         vias = jnp.clip(goal + self.offsets, jnp.asarray(env.cfg.allowable_low, goal.dtype),
                         jnp.asarray(env.cfg.allowable_high, goal.dtype))
         nodes = jnp.concatenate([goal[None], vias])                  # (N, n), direct first
         legs = jnp.concatenate([self.servo_path(jnp.broadcast_to(start, nodes.shape), nodes),
                                 self.servo_path(nodes, jnp.broadcast_to(goal, nodes.shape))],
                                axis=1)                               # (N, 2 samples, n)
-        boxes = state.info["obstacles"]
 
         def clearance(q):
-            return env.clearance(data.qpos.at[env.actuated_qpos_index].set(q), boxes)
+            return env.clearance(qpos.at[env.actuated_qpos_index].set(q), boxes)
 
-        # One candidate at a time: the whole set at once would hold N x 2 samples x capsules
-        # x boxes distances per episode of a batch.
-        least_clearance = jax.lax.map(lambda poses: least(jax.vmap(clearance)(poses)), legs)
+        # One candidate at a time, unless asked: the whole set at once holds N x 2 samples x
+        # capsules x boxes distances per episode of a batch, while one after another costs
+        # N rounds of small kernels (the bulk of a plan's time on a CPU).
+        of_path = lambda poses: least(jax.vmap(clearance)(poses))  # noqa: E731
+        least_clearance = jax.vmap(of_path)(legs) if at_once else jax.lax.map(of_path, legs)
         largest = lambda d: jnp.abs(d).max(axis=-1)  # noqa: E731
         return nodes, least_clearance, largest(nodes - start) + largest(goal - nodes)
 
@@ -108,28 +128,79 @@ class ViaPlanner(Wrapper):
         via to command first, its index among the candidates (0: the direct move, whose via
         is the goal itself; k: offset k - 1), whether any candidate was clear, and the margin
         the check kept."""
-        nodes, clearance, time = self.candidates(state)
+        return self._plan(*self._plan_inputs(state))
+
+    @staticmethod
+    def _plan_inputs(state: State) -> tuple[jax.Array, ...]:
+        """The arrays of ``state`` that ``plan`` reads, in ``_plan``'s order."""
+        return ViaPlanner._plan_inputs_of(state.pipeline_state.qpos, state.info,
+                                          state.metrics["clearance"])
+
+    @staticmethod
+    def _plan_inputs_of(qpos: jax.Array, info: dict,
+                        clearance: jax.Array) -> tuple[jax.Array, ...]:
+        return (qpos, info["joint_target"], info["goal_q"], info["obstacles"], clearance,
+                info["goal_clearance"])
+
+    def _plan(self, qpos, start, goal, boxes, pose_clearance, goal_clearance,
+              at_once: bool = False):
+        nodes, clearance, time = self._candidates(qpos, start, goal, boxes, at_once)
         # Every path starts and ends at the same two poses, so the margin is at most their
         # own clearance (the reset checked both to be at least collision_margin clear).
-        margin = jnp.minimum(self.margin, jnp.minimum(state.metrics["clearance"],
-                                                      state.info["goal_clearance"]))
+        margin = jnp.minimum(self.margin, jnp.minimum(pose_clearance, goal_clearance))
         clear = clearance >= margin
         time_of = jnp.where(clear, time, jnp.inf)
         best = jnp.where(clear.any(), jnp.argmin(time_of), 0)
-        return nodes[best], state.info["goal_q"], best, clear.any(), margin
+        return nodes[best], goal, best, clear.any(), margin
 
-    def servo_path(self, a: jax.Array, b: jax.Array) -> jax.Array:
-        """Poses (..., samples, n) of the servo path from ``a`` to ``b`` (..., n)."""
+    def servo_path(self, a: jax.Array, b: jax.Array,
+                   fractions: jax.Array | None = None) -> jax.Array:
+        """Poses (..., samples, n) of the servo path from ``a`` to ``b`` (..., n), at
+        ``fractions`` of its largest joint move (by default ``samples`` evenly spaced)."""
+        fractions = self.fractions if fractions is None else fractions
         move = b - a
-        reach = jnp.abs(move).max(axis=-1)[..., None, None] * self.fractions[:, None]
+        reach = jnp.abs(move).max(axis=-1)[..., None, None] * fractions[:, None]
         return a[..., None, :] + jnp.clip(move[..., None, :], -reach, reach)
 
     def reset(self, rng: jax.Array) -> State:
         state = self.env.reset(rng)
-        via, goal, index, found, margin = self.plan(state)
-        return state.replace(info=dict(state.info, via=via, via_goal=goal, via_index=index,
-                                       via_passed=(index == 0).astype(jnp.float32),
-                                       via_found=found.astype(jnp.float32), via_margin=margin))
+        state = state.replace(info=dict(state.info, via_replans=jnp.zeros((), jnp.int32),
+                                        via_replanned_at=jnp.zeros((), jnp.int32)))
+        return state.replace(info=dict(state.info, **self._plan_info(self.plan(state))))
+
+    @staticmethod
+    def _plan_info(plan: tuple[jax.Array, ...]) -> dict[str, jax.Array]:
+        via, goal, index, found, margin = plan
+        return {"via": via, "via_goal": goal, "via_index": index,
+                "via_passed": (index == 0).astype(jnp.float32),
+                "via_found": found.astype(jnp.float32), "via_margin": margin}
+
+    def blocked(self, state: State) -> jax.Array:
+        """Whether the plan of ``state`` no longer holds: the servo path from its servo
+        targets to the node it commands now (the via, or once passed the goal) comes within
+        half the plan's margin of the boxes or the table (module doc)."""
+        return self._blocked(state.pipeline_state.qpos, state.info)
+
+    def _blocked(self, qpos: jax.Array, info: dict) -> jax.Array:
+        env = self.env
+        node = jnp.where(info["via_passed"] > 0, info["via_goal"], info["via"])
+        poses = self.servo_path(info["joint_target"], node, self._block_fractions)
+        clear = least(jax.vmap(lambda p: env.clearance(
+            qpos.at[env.actuated_qpos_index].set(p), info["obstacles"]))(poses))
+        return clear < 0.5 * info["via_margin"]
+
+    def replan(self, state: State) -> State:
+        """``state`` with a new plan made from it (``plan``: from its servo targets, the
+        margin at most its pose's clearance), counted in ``info['via_replans']``."""
+        info = state.info
+        return state.replace(info=dict(info, **self._replan_info(
+            self._plan_inputs(state), info["via_replans"], info["step"])))
+
+    def _replan_info(self, inputs, replans, step, at_once=False) -> dict[str, jax.Array]:
+        """The info entries ``replan`` changes, for one episode, from its ``_plan_inputs``,
+        its re-plans so far and its step."""
+        return dict(self._plan_info(self._plan(*inputs, at_once)), via_replans=replans + 1,
+                    via_replanned_at=step.astype(jnp.int32))
 
     def command(self, state: State) -> jax.Array:
         """The action of the plan in ``state``: the via, or once passed the goal (module
@@ -162,6 +233,51 @@ class ViaPlanner(Wrapper):
             data.qpos.at[env.actuated_qpos_index].set(p), boxes))(poses))
         return (jnp.abs(q - state.info["via"]).max() < self.tolerance) | \
             (clear >= state.info["via_margin"])
+
+
+PLAN_KEYS = ("via", "via_goal", "via_index", "via_passed", "via_found", "via_margin",
+             "via_replans", "via_replanned_at")   # the info entries a re-plan writes
+
+
+def replan_blocked(planner: ViaPlanner, states: State, live: jax.Array, k: int,
+                   check: jax.Array | bool = True) -> tuple[State, jax.Array]:
+    """(states, count): a batch of the planner's states with up to ``k`` of those whose plan
+    is ``blocked`` re-planned (``replan``), and how many were. Only episodes still running
+    (``live`` > 0) and not re-planned within the last ``REPLAN_COOLDOWN`` steps qualify, the
+    lowest batch indices first. Where ``check`` is false (it may be traced), nothing is
+    checked: the states come back as they are, at no cost."""
+    info, qpos, clearance = states.info, states.pipeline_state.qpos, states.metrics["clearance"]
+    k = min(k, live.shape[0])
+    kept = {name: info[name] for name in PLAN_KEYS}
+
+    # The branches take and give only the episodes' small arrays, not their physics state:
+    # a branch over the whole state costs a copy of it on every call.
+    def check_all(qpos, info, clearance, live):
+        steps = info["step"].astype(jnp.int32)
+        due = jax.vmap(planner._blocked)(qpos, info) & (live > 0) & (
+            (info["via_replans"] == 0) | (steps - info["via_replanned_at"] >= REPLAN_COOLDOWN))
+
+        def replan_some():
+            rows = jnp.argsort(~due, stable=True)[:k]        # the due ones first
+            take = due[rows]
+            new = jax.vmap(lambda *a: planner._replan_info(*a, at_once=True))(
+                tuple(a[rows] for a in planner._plan_inputs_of(qpos, info, clearance)),
+                info["via_replans"][rows], info["step"][rows])
+            out = {}
+            for name in PLAN_KEYS:
+                old = info[name][rows]
+                out[name] = info[name].at[rows].set(jnp.where(
+                    take.reshape(take.shape + (1,) * (old.ndim - 1)), new[name], old))
+            return out
+
+        plan = jax.lax.cond(due.any(), replan_some,
+                            lambda: {name: info[name] for name in PLAN_KEYS})
+        return plan, jnp.minimum(due.sum(), k).astype(jnp.int32)
+
+    plan, count = jax.lax.cond(check, check_all,
+                               lambda *_: (kept, jnp.zeros((), jnp.int32)),
+                               qpos, info, clearance, live)
+    return states.replace(info=dict(info, **plan)), count
 
 
 def via_actor(planner: ViaPlanner):

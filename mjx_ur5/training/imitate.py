@@ -14,7 +14,11 @@ the observation alone:
   each round: ``imitation_updates`` Adam steps (``actor_lr``) on minibatches of
             ``batch_size`` drawn from all the data so far, minimising the squared error
             between the network's action and the label; with ``imitation_starts`` S,
-            each round also adds S episode starts, reset and labelled but not run.
+            each round also adds S episode starts, reset and labelled but not run;
+  with ``imitation_replans`` K, every ``REPLAN_EVERY`` steps up to K episodes whose
+            plan no longer holds from where the arm was taken (off the plan's path by the
+            network, or held by the safety shield) are re-planned from there, and their
+            later steps labelled with the new plan (``ViaPlanner.replan``).
 
 The observation normaliser takes round 0's statistics. The network, the normaliser and the
 checkpoint are those of DDPG's actor, so ``eval.py``, the benchmarks and ``export.py`` read
@@ -37,7 +41,7 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
-from mjx_ur5.baselines.via import ViaPlanner
+from mjx_ur5.baselines.via import ViaPlanner, replan_blocked
 from mjx_ur5.checkpoints import Checkpointer, CheckpointError
 from mjx_ur5.config import RunConfig
 from mjx_ur5.env.reach import make_env
@@ -46,6 +50,8 @@ from mjx_ur5.learner.agent import init_learner, policy_action
 from mjx_ur5.learner.normalizer import Normalizer
 from mjx_ur5.training.loop import joint_limit_violations
 from mjx_ur5.training.records import MetricsLog
+
+REPLAN_EVERY = 5   # steps between two checks of the plans (``imitation_replans``)
 
 
 class ImitationError(ValueError):
@@ -121,10 +127,10 @@ def make_collect(teacher: ViaPlanner, cfg: RunConfig, head: ImitationHead | None
     S, obs), labels (T * B + S, *label_shape), alive (T * B + S,) 1 where the episode was
     still running; the last S = ``imitation_starts`` rows are the first states of episodes
     that are reset and labelled but not run. counts: the round's successes, collisions,
-    hard-stop activations and joint-limit violations."""
+    hard-stop activations, joint-limit violations and re-plans (``imitation_replans``)."""
     env = teacher.env
     n_envs, length = cfg.train.num_envs, env.cfg.episode_length
-    starts = cfg.train.imitation_starts
+    starts, replans = cfg.train.imitation_starts, cfg.train.imitation_replans
     head = head or actor_head(cfg, teacher)
 
     def collect(actor_params, normalizer, key, share):
@@ -132,7 +138,7 @@ def make_collect(teacher: ViaPlanner, cfg: RunConfig, head: ImitationHead | None
         state = jax.vmap(teacher.reset)(jax.random.split(k_reset, n_envs))
         by_planner = jax.random.uniform(k_mix, (n_envs,)) < share
 
-        def body(carry, _):
+        def body(carry, t):
             state, alive = carry
             label, command = jax.vmap(head.label_of)(state)
             # Where the planner drives every env (round 0) the network is not run.
@@ -149,10 +155,14 @@ def make_collect(teacher: ViaPlanner, cfg: RunConfig, head: ImitationHead | None
                       "limit_stops": new.metrics["limit_stops"],
                       "limit_violations": joint_limit_violations(env, new.obs)}
             counts = {k: (v * alive).sum() for k, v in counts.items()}
-            return (state_next, alive * (1.0 - new.done)), (state.obs, label, alive, counts)
+            live = alive * (1.0 - new.done)
+            if replans:   # a check costs about half a step: every REPLAN_EVERY steps
+                state_next, counts["replans"] = replan_blocked(
+                    teacher, state_next, live, replans, t % REPLAN_EVERY == 0)
+            return (state_next, live), (state.obs, label, alive, counts)
 
         _, (obs, label, alive, counts) = jax.lax.scan(
-            body, (state, jnp.ones(n_envs)), None, length=length)
+            body, (state, jnp.ones(n_envs)), jnp.arange(length))
         obs, label = obs.reshape(-1, obs.shape[-1]), label.reshape(-1, *label.shape[2:])
         alive = alive.reshape(-1)
         if starts:   # labelled first states of episodes that are not run
@@ -278,10 +288,13 @@ def imitate(cfg: RunConfig, run_dir: Path,
                 "train_collision_rate": float(counts["collisions"]) / episodes,
                 "limit_stops": int(counts["limit_stops"]),
                 "limit_violations": int(counts["limit_violations"]),
+                "replans": int(counts.get("replans", 0)),
                 **{f"eval_{k}": v for k, v in summary.items()}})
             log(f"round {r}: planner drives {100 * share:.0f}% of {episodes} episodes, "
                 f"{len(obs) - tc.imitation_starts:,} steps (data {count:,}), their success "
-                f"{100 * float(counts['successes']) / episodes:.1f}%, loss {float(loss):.4f} | "
+                f"{100 * float(counts['successes']) / episodes:.1f}%"
+                + (f", {int(counts['replans'])} re-plans" if "replans" in counts else "")
+                + f", loss {float(loss):.4f} | "
                 f"held-out success {100 * summary['success_rate']:.1f}%, collisions "
                 f"{100 * summary.get('collision_rate', 0.0):.1f}% | {wall:.0f} s")
             checkpointer.save(env_steps, {"actor_params": params, "opt_state": opt_state,
