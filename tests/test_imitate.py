@@ -220,12 +220,15 @@ def test_each_rounds_evaluation_runs_the_heads_own_policy(tmp_path):
 
 def test_train_py_teacher_run_writes_a_checkpoint_eval_reads(tmp_path, capsys):
     run_dir = tmp_path / "run"
-    assert train_main(TINY + ["--run-dir", str(run_dir)]) == 0
+    assert train_main(TINY + ["--imitation-replans", "2", "--run-dir", str(run_dir)]) == 0
     out = capsys.readouterr().out
     assert "round 1:" in out and "done:" in out
     with (run_dir / "metrics.csv").open() as f:
         rows = list(csv.DictReader(f))
     assert len(rows) == 2
+    # Each round's re-plans, as its log line gives them.
+    logged = [int(n) for n in re.findall(r"(\d+) re-plans", out)]
+    assert [int(r["replans"]) for r in rows] == logged and len(logged) == 2
     steps = [int(r["env_steps"]) for r in rows]
     assert 0 < steps[0] < steps[1] <= 2 * 8 * 40
     summary = json.loads((run_dir / "summary.json").read_text())

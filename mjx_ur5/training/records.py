@@ -18,6 +18,8 @@ COLUMNS = (
     "eval_pose_success_rate", "eval_final_distance",
     # obstacle scenes only (empty in free space)
     "train_collision_rate", "eval_collision_rate",
+    # imitation runs only: the round's re-plans (``imitation_replans``)
+    "replans",
 )
 
 
