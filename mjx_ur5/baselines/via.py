@@ -99,11 +99,10 @@ class ViaPlanner(Wrapper):
         return self._candidates(state.pipeline_state.qpos, state.info["joint_target"],
                                 state.info["goal_q"], state.info["obstacles"])
 
-    def _candidates(self, qpos, start, goal, boxes, at_once: bool = False):
+    def _candidates(self, qpos, start, goal, boxes):
         """``candidates`` from the arrays of one episode it reads: its qpos (the joints not
         actuated), the servo targets, the goal (the reset's collision-free tool-down IK
-        pose) and the boxes; ``at_once`` checks all candidates in one batch rather than one
-        after another (for a few episodes at a time)."""
+        pose) and the boxes."""
         env = self.env
         vias = jnp.clip(goal + self.offsets, jnp.asarray(env.cfg.allowable_low, goal.dtype),
                         jnp.asarray(env.cfg.allowable_high, goal.dtype))
@@ -115,11 +114,9 @@ class ViaPlanner(Wrapper):
         def clearance(q):
             return env.clearance(qpos.at[env.actuated_qpos_index].set(q), boxes)
 
-        # One candidate at a time, unless asked: the whole set at once holds N x 2 samples x
-        # capsules x boxes distances per episode of a batch, while one after another costs
-        # N rounds of small kernels (the bulk of a plan's time on a CPU).
-        of_path = lambda poses: least(jax.vmap(clearance)(poses))  # noqa: E731
-        least_clearance = jax.vmap(of_path)(legs) if at_once else jax.lax.map(of_path, legs)
+        # One candidate at a time: the whole set at once would hold N x 2 samples x capsules
+        # x boxes distances per episode of a batch.
+        least_clearance = jax.lax.map(lambda poses: least(jax.vmap(clearance)(poses)), legs)
         largest = lambda d: jnp.abs(d).max(axis=-1)  # noqa: E731
         return nodes, least_clearance, largest(nodes - start) + largest(goal - nodes)
 
@@ -142,9 +139,8 @@ class ViaPlanner(Wrapper):
         return (qpos, info["joint_target"], info["goal_q"], info["obstacles"], clearance,
                 info["goal_clearance"])
 
-    def _plan(self, qpos, start, goal, boxes, pose_clearance, goal_clearance,
-              at_once: bool = False):
-        nodes, clearance, time = self._candidates(qpos, start, goal, boxes, at_once)
+    def _plan(self, qpos, start, goal, boxes, pose_clearance, goal_clearance):
+        nodes, clearance, time = self._candidates(qpos, start, goal, boxes)
         # Every path starts and ends at the same two poses, so the margin is at most their
         # own clearance (the reset checked both to be at least collision_margin clear).
         margin = jnp.minimum(self.margin, jnp.minimum(pose_clearance, goal_clearance))
@@ -196,10 +192,10 @@ class ViaPlanner(Wrapper):
         return state.replace(info=dict(info, **self._replan_info(
             self._plan_inputs(state), info["via_replans"], info["step"])))
 
-    def _replan_info(self, inputs, replans, step, at_once=False) -> dict[str, jax.Array]:
+    def _replan_info(self, inputs, replans, step) -> dict[str, jax.Array]:
         """The info entries ``replan`` changes, for one episode, from its ``_plan_inputs``,
         its re-plans so far and its step."""
-        return dict(self._plan_info(self._plan(*inputs, at_once)), via_replans=replans + 1,
+        return dict(self._plan_info(self._plan(*inputs)), via_replans=replans + 1,
                     via_replanned_at=step.astype(jnp.int32))
 
     def command(self, state: State) -> jax.Array:
@@ -248,10 +244,11 @@ def replan_blocked(planner: ViaPlanner, states: State, live: jax.Array, k: int,
     checked: the states come back as they are, at no cost."""
     info, qpos, clearance = states.info, states.pipeline_state.qpos, states.metrics["clearance"]
     k = min(k, live.shape[0])
-    kept = {name: info[name] for name in PLAN_KEYS}
+    def plan_of(info):
+        return {name: info[name] for name in PLAN_KEYS}
 
-    # The branches take and give only the episodes' small arrays, not their physics state:
-    # a branch over the whole state costs a copy of it on every call.
+    # The branches take and give only the episodes' small arrays; the physics state stays
+    # outside them.
     def check_all(qpos, info, clearance, live):
         steps = info["step"].astype(jnp.int32)
         due = jax.vmap(planner._blocked)(qpos, info) & (live > 0) & (
@@ -260,7 +257,7 @@ def replan_blocked(planner: ViaPlanner, states: State, live: jax.Array, k: int,
         def replan_some():
             rows = jnp.argsort(~due, stable=True)[:k]        # the due ones first
             take = due[rows]
-            new = jax.vmap(lambda *a: planner._replan_info(*a, at_once=True))(
+            new = jax.vmap(planner._replan_info)(
                 tuple(a[rows] for a in planner._plan_inputs_of(qpos, info, clearance)),
                 info["via_replans"][rows], info["step"][rows])
             out = {}
@@ -270,12 +267,11 @@ def replan_blocked(planner: ViaPlanner, states: State, live: jax.Array, k: int,
                     take.reshape(take.shape + (1,) * (old.ndim - 1)), new[name], old))
             return out
 
-        plan = jax.lax.cond(due.any(), replan_some,
-                            lambda: {name: info[name] for name in PLAN_KEYS})
+        plan = jax.lax.cond(due.any(), replan_some, lambda: plan_of(info))
         return plan, jnp.minimum(due.sum(), k).astype(jnp.int32)
 
     plan, count = jax.lax.cond(check, check_all,
-                               lambda *_: (kept, jnp.zeros((), jnp.int32)),
+                               lambda *_: (plan_of(info), jnp.zeros((), jnp.int32)),
                                qpos, info, clearance, live)
     return states.replace(info=dict(info, **plan)), count
 

@@ -156,7 +156,7 @@ def make_collect(teacher: ViaPlanner, cfg: RunConfig, head: ImitationHead | None
                       "limit_violations": joint_limit_violations(env, new.obs)}
             counts = {k: (v * alive).sum() for k, v in counts.items()}
             live = alive * (1.0 - new.done)
-            if replans:   # a check costs about half a step: every REPLAN_EVERY steps
+            if replans:   # a check costs about half an env step: every REPLAN_EVERY
                 state_next, counts["replans"] = replan_blocked(
                     teacher, state_next, live, replans, t % REPLAN_EVERY == 0)
             return (state_next, live), (state.obs, label, alive, counts)
