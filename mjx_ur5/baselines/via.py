@@ -111,31 +111,34 @@ class ViaPlanner(Wrapper):
                                 self.servo_path(nodes, jnp.broadcast_to(goal, nodes.shape))],
                                axis=1)                               # (N, 2 samples, n)
 
-        def clearance(q):
-            return env.clearance(qpos.at[env.actuated_qpos_index].set(q), boxes)
-
         # One candidate at a time: the whole set at once would hold N x 2 samples x capsules
         # x boxes distances per episode of a batch.
-        least_clearance = jax.lax.map(lambda poses: least(jax.vmap(clearance)(poses)), legs)
+        least_clearance = jax.lax.map(lambda poses: self.path_clearance(qpos, poses, boxes),
+                                      legs)
         largest = lambda d: jnp.abs(d).max(axis=-1)  # noqa: E731
         return nodes, least_clearance, largest(nodes - start) + largest(goal - nodes)
+
+    def path_clearance(self, qpos: jax.Array, poses: jax.Array,
+                       boxes: jax.Array) -> jax.Array:
+        """The least clearance (m) from the boxes and the table over ``poses`` (P, n) of the
+        actuated joints, the other joints as in ``qpos``."""
+        env = self.env
+        return least(jax.vmap(lambda p: env.clearance(
+            qpos.at[env.actuated_qpos_index].set(p), boxes))(poses))
 
     def plan(self, state: State) -> tuple[jax.Array, ...]:
         """(via (n,), goal (n,), index, found, margin) for an episode's first ``state``: the
         via to command first, its index among the candidates (0: the direct move, whose via
         is the goal itself; k: offset k - 1), whether any candidate was clear, and the margin
         the check kept."""
-        return self._plan(*self._plan_inputs(state))
+        return self._plan(*self._plan_inputs(state.pipeline_state.qpos, state.info,
+                                             state.metrics["clearance"]))
 
     @staticmethod
-    def _plan_inputs(state: State) -> tuple[jax.Array, ...]:
-        """The arrays of ``state`` that ``plan`` reads, in ``_plan``'s order."""
-        return ViaPlanner._plan_inputs_of(state.pipeline_state.qpos, state.info,
-                                          state.metrics["clearance"])
-
-    @staticmethod
-    def _plan_inputs_of(qpos: jax.Array, info: dict,
-                        clearance: jax.Array) -> tuple[jax.Array, ...]:
+    def _plan_inputs(qpos: jax.Array, info: dict,
+                     clearance: jax.Array) -> tuple[jax.Array, ...]:
+        """What ``plan`` reads of an episode (its qpos, info and pose clearance), in
+        ``_plan``'s order."""
         return (qpos, info["joint_target"], info["goal_q"], info["obstacles"], clearance,
                 info["goal_clearance"])
 
@@ -160,9 +163,9 @@ class ViaPlanner(Wrapper):
 
     def reset(self, rng: jax.Array) -> State:
         state = self.env.reset(rng)
-        state = state.replace(info=dict(state.info, via_replans=jnp.zeros((), jnp.int32),
-                                        via_replanned_at=jnp.zeros((), jnp.int32)))
-        return state.replace(info=dict(state.info, **self._plan_info(self.plan(state))))
+        return state.replace(info=dict(state.info, **self._plan_info(self.plan(state)),
+                                       via_replans=jnp.zeros((), jnp.int32),
+                                       via_replanned_at=jnp.zeros((), jnp.int32)))
 
     @staticmethod
     def _plan_info(plan: tuple[jax.Array, ...]) -> dict[str, jax.Array]:
@@ -178,25 +181,23 @@ class ViaPlanner(Wrapper):
         return self._blocked(state.pipeline_state.qpos, state.info)
 
     def _blocked(self, qpos: jax.Array, info: dict) -> jax.Array:
-        env = self.env
         node = jnp.where(info["via_passed"] > 0, info["via_goal"], info["via"])
         poses = self.servo_path(info["joint_target"], node, self._block_fractions)
-        clear = least(jax.vmap(lambda p: env.clearance(
-            qpos.at[env.actuated_qpos_index].set(p), info["obstacles"]))(poses))
-        return clear < 0.5 * info["via_margin"]
+        return self.path_clearance(qpos, poses, info["obstacles"]) < 0.5 * info["via_margin"]
 
     def replan(self, state: State) -> State:
         """``state`` with a new plan made from it (``plan``: from its servo targets, the
         margin at most its pose's clearance), counted in ``info['via_replans']``."""
         info = state.info
-        return state.replace(info=dict(info, **self._replan_info(
-            self._plan_inputs(state), info["via_replans"], info["step"])))
+        inputs = self._plan_inputs(state.pipeline_state.qpos, info, state.metrics["clearance"])
+        return state.replace(info=dict(info, **self._replan_info(inputs, info["via_replans"],
+                                                                 info["step"])))
 
     def _replan_info(self, inputs, replans, step) -> dict[str, jax.Array]:
         """The info entries ``replan`` changes, for one episode, from its ``_plan_inputs``,
         its re-plans so far and its step."""
         return dict(self._plan_info(self._plan(*inputs)), via_replans=replans + 1,
-                    via_replanned_at=step.astype(jnp.int32))
+                    via_replanned_at=step)
 
     def command(self, state: State) -> jax.Array:
         """The action of the plan in ``state``: the via, or once passed the goal (module
@@ -220,13 +221,10 @@ class ViaPlanner(Wrapper):
 
     def passes(self, state: State) -> jax.Array:
         """Whether the arm in ``state`` is at the via or has a clear servo path to the goal."""
-        env = self.env
         data = state.pipeline_state
-        q = env.joint_angles(data)
-        boxes = state.info["obstacles"]
+        q = self.env.joint_angles(data)
         poses = self.servo_path(q, state.info["via_goal"])
-        clear = least(jax.vmap(lambda p: env.clearance(
-            data.qpos.at[env.actuated_qpos_index].set(p), boxes))(poses))
+        clear = self.path_clearance(data.qpos, poses, state.info["obstacles"])
         return (jnp.abs(q - state.info["via"]).max() < self.tolerance) | \
             (clear >= state.info["via_margin"])
 
@@ -250,15 +248,15 @@ def replan_blocked(planner: ViaPlanner, states: State, live: jax.Array, k: int,
     # The branches take and give only the episodes' small arrays; the physics state stays
     # outside them.
     def check_all(qpos, info, clearance, live):
-        steps = info["step"].astype(jnp.int32)
+        since = info["step"] - info["via_replanned_at"]
         due = jax.vmap(planner._blocked)(qpos, info) & (live > 0) & (
-            (info["via_replans"] == 0) | (steps - info["via_replanned_at"] >= REPLAN_COOLDOWN))
+            (info["via_replans"] == 0) | (since >= REPLAN_COOLDOWN))
 
         def replan_some():
             rows = jnp.argsort(~due, stable=True)[:k]        # the due ones first
             take = due[rows]
             new = jax.vmap(planner._replan_info)(
-                tuple(a[rows] for a in planner._plan_inputs_of(qpos, info, clearance)),
+                tuple(a[rows] for a in planner._plan_inputs(qpos, info, clearance)),
                 info["via_replans"][rows], info["step"][rows])
             out = {}
             for name in PLAN_KEYS:
