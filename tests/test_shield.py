@@ -149,6 +149,29 @@ def test_shield_steps_the_env_to_the_targets_it_picks(pillar):
     np.testing.assert_array_equal(np.asarray(after.info["joint_target"]), picked)
 
 
+@pytest.mark.parametrize("chunk", [3, 64])
+def test_a_batch_gets_what_each_env_gets_alone(chunk, pillar):
+    """Over a batch the shield checks every whole step and searches the subsets only for
+    the blocked ones, ``chunk`` envs at a time; each env gets the very targets it gets
+    alone, where the choice is a real branch. With chunk 3 the blocked envs take several
+    passes; with 64, one. Boxes shared by the batch (not batched) give the same."""
+    shield = Shield(pillar, margin=0.03, chunk=chunk)
+    states, actions = _states_and_actions(pillar, count=24, seed=7)
+    batch = np.asarray(jax.jit(jax.vmap(shield.target))(states, actions))
+    one = jax.jit(shield.target)
+    alone = np.stack([np.asarray(one(jax.tree.map(lambda x, i=i: x[i], states), actions[i]))
+                      for i in range(actions.shape[0])])
+    wanted = np.asarray(jax.vmap(pillar.servo_target)(states, actions))
+    blocked = ~np.all(alone == wanted, axis=1)
+    assert 4 <= blocked.sum() <= 20, blocked.sum()
+    np.testing.assert_array_equal(batch, alone)
+    data, boxes = states.pipeline_state, states.info["obstacles"][0]
+    shared = jax.jit(jax.vmap(shield._choose, in_axes=(0, 0, 0, 0, None)))(
+        jax.vmap(pillar.joint_angles)(data), data.qpos, states.info["joint_target"],
+        jax.numpy.asarray(wanted), boxes)
+    np.testing.assert_array_equal(np.asarray(shared), alone)   # pillar's boxes are fixed
+
+
 def test_shield_removes_the_direct_moves_collisions(direct_runs):
     """The direct move runs into the pillar on some episodes; shielded, no episode collides
     in the env and no executed path touches an obstacle in C MuJoCo's dense re-check."""
@@ -178,6 +201,8 @@ def test_shield_needs_obstacles_and_the_env_itself(pillar):
         Shield(Shield(pillar))
     with pytest.raises(ValueError, match="margin"):
         Shield(pillar, margin=0.0)
+    with pytest.raises(ValueError, match="chunk"):
+        Shield(pillar, chunk=0)
 
 
 def test_env_config_puts_the_shield_in_front(pillar):

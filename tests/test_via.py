@@ -95,6 +95,29 @@ def test_planner_goes_round_what_the_direct_move_hits():
     assert via["success"].sum() >= direct["success"].sum() + direct["collision"].sum() - 2
 
 
+def test_a_batch_gets_the_plans_each_episode_gets_alone():
+    """Over a batch the planner checks every episode's direct move and searches the other
+    candidates only where it does not hold, ``chunk`` episodes at a time: each episode's
+    plan is the one it gets alone, where every candidate is checked (the same candidate,
+    found or not, by the same margin). The batch holds
+    detours (several passes of 3) and direct moves; a 1-via planner's too."""
+    env = make_env(scene="clutter.xml", action_mode="residual")
+    keys = jax.random.split(jax.random.PRNGKey(4), 24)
+    for planner in (ViaPlanner(env, chunk=3), ViaPlanner(env, num_via=1, chunk=3)):
+        batch = jax.jit(jax.vmap(planner.reset))(keys)
+        one = jax.jit(planner.reset)
+        alone = [one(k) for k in keys]
+        index = np.asarray(batch.info["via_index"])
+        if planner.offsets.shape[0] > 1:
+            assert 4 <= (index > 0).sum() <= 20, index
+        for name in ("via", "via_goal", "via_index", "via_found", "via_margin", "via_passed"):
+            # The reset's own IK rounds a batch's goals apart from one episode's by an ulp.
+            np.testing.assert_allclose(
+                np.asarray(batch.info[name]), np.stack([np.asarray(a.info[name]) for a in alone]),
+                rtol=0, atol=1e-6 if name in ("via", "via_goal", "via_margin") else 0,
+                err_msg=name)
+
+
 def test_planner_refuses_what_it_cannot_plan():
     with pytest.raises(ValueError, match="none"):
         ViaPlanner(make_env())
@@ -104,6 +127,8 @@ def test_planner_refuses_what_it_cannot_plan():
         ViaPlanner(make_env(scene="pillar.xml", action_mode="residual", residual_range=0.5))
     with pytest.raises(ValueError, match="drive"):
         via_actor(ViaPlanner(make_env(scene="pillar.xml")))
+    with pytest.raises(ValueError, match="chunk"):
+        ViaPlanner(make_env(scene="pillar.xml"), chunk=0)
 
 
 def _detour_states(planner: ViaPlanner, count: int):

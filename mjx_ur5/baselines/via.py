@@ -51,6 +51,7 @@ import jax.numpy as jnp
 import numpy as np
 from brax.envs.base import Env, State, Wrapper
 
+from mjx_ur5.env.batching import broadcast_args, default_chunk, masked_rows
 from mjx_ur5.env.obstacles import least
 
 NAME = "via-pose planner (JAX)"
@@ -69,7 +70,7 @@ class ViaPlanner(Wrapper):
 
     def __init__(self, env: Env, num_via: int = NUM_VIA, samples: int = SAMPLES,
                  margin: float = MARGIN, tolerance: float = TOLERANCE, reach: float = REACH,
-                 seed: int = 0, drive: bool = False):
+                 seed: int = 0, drive: bool = False, chunk: int | None = None):
         super().__init__(env)
         cfg = env.cfg
         if not getattr(env, "has_obstacles", False):
@@ -90,6 +91,11 @@ class ViaPlanner(Wrapper):
         self.fractions = jnp.linspace(0.0, 1.0, samples)
         self._block_fractions = jnp.linspace(0.0, 1.0, BLOCK_SAMPLES)
         self.margin, self.tolerance, self.drive = margin, tolerance, drive
+        self.chunk = default_chunk() if chunk is None else chunk
+        if self.chunk < 1:
+            raise ValueError(f"need chunk >= 1, got {chunk}")
+        self._plan = jax.custom_batching.custom_vmap(self._plan_one)
+        self._plan.def_vmap(self._plan_batch)
 
     def candidates(self, state: State) -> tuple[jax.Array, jax.Array, jax.Array]:
         """(nodes (N, n), clearance (N,), time (N,)) of the N = ``num_via`` + 1 candidate
@@ -103,10 +109,7 @@ class ViaPlanner(Wrapper):
         """``candidates`` from the arrays of one episode it reads: its qpos (the joints not
         actuated), the servo targets, the goal (the reset's collision-free tool-down IK
         pose) and the boxes."""
-        env = self.env
-        vias = jnp.clip(goal + self.offsets, jnp.asarray(env.cfg.allowable_low, goal.dtype),
-                        jnp.asarray(env.cfg.allowable_high, goal.dtype))
-        nodes = jnp.concatenate([goal[None], vias])                  # (N, n), direct first
+        nodes, time = self._nodes(start, goal)
         legs = jnp.concatenate([self.servo_path(jnp.broadcast_to(start, nodes.shape), nodes),
                                 self.servo_path(nodes, jnp.broadcast_to(goal, nodes.shape))],
                                axis=1)                               # (N, 2 samples, n)
@@ -115,8 +118,17 @@ class ViaPlanner(Wrapper):
         # x boxes distances per episode of a batch.
         least_clearance = jax.lax.map(lambda poses: self.path_clearance(qpos, poses, boxes),
                                       legs)
+        return nodes, least_clearance, time
+
+    def _nodes(self, start, goal):
+        """(nodes (N, n), time (N,)) of the candidate paths from ``start`` to ``goal``: the
+        pose each commands first (the direct move first) and its time."""
+        env = self.env
+        vias = jnp.clip(goal + self.offsets, jnp.asarray(env.cfg.allowable_low, goal.dtype),
+                        jnp.asarray(env.cfg.allowable_high, goal.dtype))
+        nodes = jnp.concatenate([goal[None], vias])                  # (N, n), direct first
         largest = lambda d: jnp.abs(d).max(axis=-1)  # noqa: E731
-        return nodes, least_clearance, largest(nodes - start) + largest(goal - nodes)
+        return nodes, largest(nodes - start) + largest(goal - nodes)
 
     def path_clearance(self, qpos: jax.Array, poses: jax.Array,
                        boxes: jax.Array) -> jax.Array:
@@ -142,15 +154,40 @@ class ViaPlanner(Wrapper):
         return (qpos, info["joint_target"], info["goal_q"], info["obstacles"], clearance,
                 info["goal_clearance"])
 
-    def _plan(self, qpos, start, goal, boxes, pose_clearance, goal_clearance):
-        nodes, clearance, time = self._candidates(qpos, start, goal, boxes)
+    def _margin(self, pose_clearance, goal_clearance):
         # Every path starts and ends at the same two poses, so the margin is at most their
         # own clearance (the reset checked both to be at least collision_margin clear).
-        margin = jnp.minimum(self.margin, jnp.minimum(pose_clearance, goal_clearance))
+        return jnp.minimum(self.margin, jnp.minimum(pose_clearance, goal_clearance))
+
+    def _plan_one(self, qpos, start, goal, boxes, pose_clearance, goal_clearance):
+        """``plan`` of one episode from its ``_plan_inputs``."""
+        nodes, clearance, time = self._candidates(qpos, start, goal, boxes)
+        margin = self._margin(pose_clearance, goal_clearance)
         clear = clearance >= margin
         time_of = jnp.where(clear, time, jnp.inf)
         best = jnp.where(clear.any(), jnp.argmin(time_of), 0)
         return nodes[best], goal, best, clear.any(), margin
+
+    def _direct(self, qpos, start, goal, boxes, pose_clearance, goal_clearance):
+        """Whether the plan of one episode is the direct move because that is clear and no
+        candidate is quicker (the max-norm triangle inequality makes none quicker, up to
+        rounding), and the plan's margin."""
+        margin = self._margin(pose_clearance, goal_clearance)
+        _, time = self._nodes(start, goal)
+        legs = jnp.concatenate([self.servo_path(start, goal), self.servo_path(goal, goal)])
+        quickest = time[0] <= time[1:].min() if time.shape[0] > 1 else True
+        return (self.path_clearance(qpos, legs, boxes) >= margin) & quickest, margin
+
+    def _plan_batch(self, size, batched, *args):
+        """``_plan_one`` over a batch of ``size`` episodes: the direct move is checked for
+        every one, in chunks; the other candidates, ``chunk`` episodes at a time, only for
+        those where it does not hold (``env/batching.py``). Each gets its plan alone."""
+        args = broadcast_args(size, batched, args)
+        goal = args[2]
+        direct, margin = jax.lax.map(lambda a: self._direct(*a), tuple(args),
+                                     batch_size=min(self.chunk, size))
+        init = (goal, goal, jnp.zeros(size, jnp.int32), jnp.ones(size, bool), margin)
+        return masked_rows(self._plan_one, ~direct, args, init, self.chunk), (True,) * 5
 
     def servo_path(self, a: jax.Array, b: jax.Array,
                    fractions: jax.Array | None = None) -> jax.Array:

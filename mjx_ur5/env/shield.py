@@ -23,6 +23,13 @@ so an episode the shield cannot keep clear still ends as a collision, and ``eval
 the dense C MuJoCo re-check judges shielded paths exactly as unshielded ones. The shield
 reads the env's state (the servo targets and the episode's boxes), so it wraps the env rather
 than the policy: ``evaluate(Shield(env), act, params, ...)``.
+
+Over a batch (``jax.vmap``) the choice does not run every env's fallback: it checks every
+env's whole step, then runs the subset search only for the envs whose step is not clear, in
+chunks of ``chunk`` envs (a ``custom_vmap`` rule, ``env/batching.py``). Each env gets the
+targets it would get alone. On the CPU the chunks also keep each pass's arrays small enough
+for the cache: the capsule distances of a batch of envs times 16 candidates times 9 poses at
+once run several times slower per pose than the same work in chunks.
 """
 
 from __future__ import annotations
@@ -33,6 +40,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 from brax.envs.base import Env, State, Wrapper
+
+from mjx_ur5.env.batching import broadcast_args, default_chunk, masked_rows
 
 MARGIN = 0.01  # m: clearance the shield keeps along each step's segment
 OVERSHOOT = 0.02  # rad: how far past the target the segment runs (largest joint)
@@ -45,7 +54,7 @@ class Shield(Wrapper):
     clear."""
 
     def __init__(self, env: Env, margin: float = MARGIN, overshoot: float = OVERSHOOT,
-                 samples: int = SAMPLES):
+                 samples: int = SAMPLES, chunk: int | None = None):
         super().__init__(env)
         if not getattr(env, "has_obstacles", False):
             raise ValueError("the shield checks obstacles: the env's scene has none "
@@ -56,50 +65,69 @@ class Shield(Wrapper):
         if not margin > 0 or not overshoot >= 0 or samples < 2:
             raise ValueError(f"need margin > 0, overshoot >= 0 and samples >= 2, got "
                              f"{margin}, {overshoot}, {samples}")
-        self.margin, self.overshoot, self.samples = margin, overshoot, samples
+        if chunk is None:
+            chunk = default_chunk()
+        if chunk < 1:
+            raise ValueError(f"need chunk >= 1, got {chunk}")
+        self.margin, self.overshoot, self.samples, self.chunk = margin, overshoot, samples, chunk
         n = env.action_size
         # Joint subsets; the last row (no joint moves) is the hold.
         masks = sorted(itertools.product((1.0, 0.0), repeat=n), key=lambda m: -sum(m))
         self._masks = jnp.asarray(np.array(masks, np.float32))
         self._fractions = jnp.linspace(0.0, 1.0, samples)
+        self._choose = jax.custom_batching.custom_vmap(self._choose_one)
+        self._choose.def_vmap(self._choose_batch)
 
     def step(self, state: State, action: jax.Array) -> State:
         return self.env.step_to(state, self.target(state, action))
 
     def target(self, state: State, action: jax.Array) -> jax.Array:
         """The servo targets (n,) the shield lets through for ``action`` (n,) in ``state``."""
-        env = self.env
         data = state.pipeline_state
-        q = env.joint_angles(data)
-        last = state.info["joint_target"]
-        wanted = env.servo_target(state, action)
+        return self._choose(self.env.joint_angles(data), data.qpos, state.info["joint_target"],
+                            self.env.servo_target(state, action), state.info["obstacles"])
+
+    def _least(self, q, qpos, boxes, cands):
+        """(C,) the least clearance of each of ``cands`` (C, n): over poses from the present
+        angles ``q`` to it, and one past it."""
+        ahead = cands - q
+        reach = jnp.maximum(jnp.abs(ahead).max(axis=-1, keepdims=True), self.overshoot)
+        past = cands + self.overshoot * ahead / reach
+        poses = jnp.concatenate([q + self._fractions[:, None] * ahead[:, None],
+                                 past[:, None]], axis=1)
+        full = jnp.broadcast_to(qpos, (*poses.shape[:2], qpos.shape[0]))
+        full = full.at[..., self.env.actuated_qpos_index].set(poses)
+        return jax.vmap(jax.vmap(lambda p: self.env.clearance(p, boxes)))(full).min(axis=1)
+
+    def _clear(self, q, qpos, wanted, boxes):
+        """Whether the whole step to ``wanted`` keeps the margin."""
+        return self._least(q, qpos, boxes, wanted[None])[0] >= self.margin
+
+    def _fallback(self, q, qpos, last, wanted, boxes):
+        """The targets where the whole step is not clear: the clear candidate on fewer
+        joints that keeps most of the step. The hold (which keeps none of it) is allowed
+        unchecked: the previous step checked its targets."""
         # (M, n) candidates: the wanted targets on a subset of the joints, the last ones on
         # the rest, the whole step first and the hold last. All lie in the allowable box
         # within one rate-limited step of the last targets, as step_to needs.
-        candidates = self._masks * wanted + (1.0 - self._masks) * last
+        candidates = self._masks[1:] * wanted + (1.0 - self._masks[1:]) * last
+        ok = jnp.append(self._least(q, qpos, boxes, candidates[:-1]) >= self.margin, True)
+        kept = jnp.where(ok, self._masks[1:] @ jnp.square(wanted - last), -1.0)
+        return candidates[jnp.argmax(kept)]
 
-        def least(cands):
-            """(C,) the least clearance of each of ``cands`` (C, n): over poses from the
-            present angles to it, and one past it."""
-            ahead = cands - q
-            reach = jnp.maximum(jnp.abs(ahead).max(axis=-1, keepdims=True), self.overshoot)
-            past = cands + self.overshoot * ahead / reach
-            poses = jnp.concatenate([q + self._fractions[:, None] * ahead[:, None],
-                                     past[:, None]], axis=1)
-            full = jnp.broadcast_to(data.qpos, (*poses.shape[:2], data.qpos.shape[0]))
-            full = full.at[..., env.actuated_qpos_index].set(poses)
-            boxes = state.info["obstacles"]
-            return jax.vmap(jax.vmap(lambda p: env.clearance(p, boxes)))(full).min(axis=1)
+    def _choose_one(self, q, qpos, last, wanted, boxes):
+        """The shield's targets for one env (``target``'s arguments, taken apart)."""
+        # The whole step, one check, is mostly clear: for one env the branch is real.
+        return jax.lax.cond(self._clear(q, qpos, wanted, boxes), lambda: wanted,
+                            lambda: self._fallback(q, qpos, last, wanted, boxes))
 
-        def fallback():
-            # The clear candidate that keeps most of the step; the hold (which keeps none of
-            # it) is allowed unchecked: the previous step checked its targets. The whole
-            # step, checked already, is not clear.
-            ok = jnp.append(least(candidates[1:-1]) >= self.margin, True)
-            kept = jnp.where(ok, self._masks[1:] @ jnp.square(wanted - last), -1.0)
-            return candidates[1:][jnp.argmax(kept)]
-
-        # One check when the whole step is clear, as it mostly is (a policy on one arm calls
-        # this with no batch, where the branch is real); batched, both sides run.
-        return jax.lax.cond(least(candidates[:1])[0] >= self.margin, lambda: candidates[0],
-                            fallback)
+    def _choose_batch(self, size, batched, *args):
+        """``_choose_one`` over a batch of ``size`` envs (module doc): every env's whole
+        step is checked, in chunks; the fallback runs, ``chunk`` envs at a time, only on
+        those whose step is not clear."""
+        args = broadcast_args(size, batched, args)
+        q, qpos, last, wanted, boxes = args
+        clear = jax.lax.map(lambda a: self._clear(*a), (q, qpos, wanted, boxes),
+                            batch_size=min(self.chunk, size))
+        return masked_rows(self._fallback, ~clear, args,
+                           jnp.where(clear[:, None], wanted, last), self.chunk), True
