@@ -16,7 +16,8 @@ import jax
 import jax.numpy as jnp
 
 CHUNK = {"cpu": 16}   # rows per pass by backend: on the CPU small passes stay in cache
-CHUNK_OTHER = 4096    # rows per pass elsewhere (a GPU wants wide passes)
+CHUNK_OTHER = 4096    # elsewhere: wide, so that a GPU batch needs one pass or a few (not
+                      # yet timed on a GPU: benchmarks/batched_checks.py)
 
 
 def default_chunk() -> int:

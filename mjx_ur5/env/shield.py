@@ -28,8 +28,8 @@ Over a batch (``jax.vmap``) the choice does not run every env's fallback: it che
 env's whole step, then runs the subset search only for the envs whose step is not clear, in
 chunks of ``chunk`` envs (a ``custom_vmap`` rule, ``env/batching.py``). Each env gets the
 targets it would get alone. On the CPU the chunks also keep each pass's arrays small enough
-for the cache: the capsule distances of a batch of envs times 16 candidates times 9 poses at
-once run several times slower per pose than the same work in chunks.
+for the cache, which the capsule distances of a whole batch times 15 candidate steps times 9
+poses are not (docs/results.md, "Shielded rounds in a quarter of the time").
 """
 
 from __future__ import annotations
@@ -107,9 +107,9 @@ class Shield(Wrapper):
         """The targets where the whole step is not clear: the clear candidate on fewer
         joints that keeps most of the step. The hold (which keeps none of it) is allowed
         unchecked: the previous step checked its targets."""
-        # (M, n) candidates: the wanted targets on a subset of the joints, the last ones on
-        # the rest, the whole step first and the hold last. All lie in the allowable box
-        # within one rate-limited step of the last targets, as step_to needs.
+        # (M - 1, n) candidates: the wanted targets on a proper subset of the joints, the
+        # last ones on the rest, the most joints first and the hold last. All lie in the
+        # allowable box within one rate-limited step of the last targets, as step_to needs.
         candidates = self._masks[1:] * wanted + (1.0 - self._masks[1:]) * last
         ok = jnp.append(self._least(q, qpos, boxes, candidates[:-1]) >= self.margin, True)
         kept = jnp.where(ok, self._masks[1:] @ jnp.square(wanted - last), -1.0)
