@@ -51,8 +51,7 @@ import jax.numpy as jnp
 import numpy as np
 from brax.envs.base import Env, State, Wrapper
 
-from mjx_ur5.env.batching import broadcast_args, default_chunk, masked_rows
-from mjx_ur5.env.obstacles import least
+from mjx_ur5.env.batching import broadcast_args, default_chunk, masked_rows, update_rows
 
 NAME = "via-pose planner (JAX)"
 NUM_VIA = 64      # via poses tried per episode, besides the direct move
@@ -116,7 +115,7 @@ class ViaPlanner(Wrapper):
 
         # One candidate at a time: the whole set at once would hold N x 2 samples x capsules
         # x boxes distances per episode of a batch.
-        least_clearance = jax.lax.map(lambda poses: self.path_clearance(qpos, poses, boxes),
+        least_clearance = jax.lax.map(lambda poses: self.env.path_clearance(qpos, poses, boxes),
                                       legs)
         return nodes, least_clearance, time
 
@@ -129,14 +128,6 @@ class ViaPlanner(Wrapper):
         nodes = jnp.concatenate([goal[None], vias])                  # (N, n), direct first
         largest = lambda d: jnp.abs(d).max(axis=-1)  # noqa: E731
         return nodes, largest(nodes - start) + largest(goal - nodes)
-
-    def path_clearance(self, qpos: jax.Array, poses: jax.Array,
-                       boxes: jax.Array) -> jax.Array:
-        """The least clearance (m) from the boxes and the table over ``poses`` (P, n) of the
-        actuated joints, the other joints as in ``qpos``."""
-        env = self.env
-        return least(jax.vmap(lambda p: env.clearance(
-            qpos.at[env.actuated_qpos_index].set(p), boxes))(poses))
 
     def plan(self, state: State) -> tuple[jax.Array, ...]:
         """(via (n,), goal (n,), index, found, margin) for an episode's first ``state``: the
@@ -176,7 +167,7 @@ class ViaPlanner(Wrapper):
         _, time = self._nodes(start, goal)
         legs = jnp.concatenate([self.servo_path(start, goal), self.servo_path(goal, goal)])
         quickest = time[0] <= time[1:].min() if time.shape[0] > 1 else True
-        return (self.path_clearance(qpos, legs, boxes) >= margin) & quickest, margin
+        return (self.env.path_clearance(qpos, legs, boxes) >= margin) & quickest, margin
 
     def _plan_batch(self, size, batched, *args):
         """``_plan_one`` over a batch of ``size`` episodes: the direct move is checked for
@@ -220,7 +211,7 @@ class ViaPlanner(Wrapper):
     def _blocked(self, qpos: jax.Array, info: dict) -> jax.Array:
         node = jnp.where(info["via_passed"] > 0, info["via_goal"], info["via"])
         poses = self.servo_path(info["joint_target"], node, self._block_fractions)
-        return self.path_clearance(qpos, poses, info["obstacles"]) < 0.5 * info["via_margin"]
+        return self.env.path_clearance(qpos, poses, info["obstacles"]) < 0.5 * info["via_margin"]
 
     def replan(self, state: State) -> State:
         """``state`` with a new plan made from it (``plan``: from its servo targets, the
@@ -261,7 +252,7 @@ class ViaPlanner(Wrapper):
         data = state.pipeline_state
         q = self.env.joint_angles(data)
         poses = self.servo_path(q, state.info["via_goal"])
-        clear = self.path_clearance(data.qpos, poses, state.info["obstacles"])
+        clear = self.env.path_clearance(data.qpos, poses, state.info["obstacles"])
         return (jnp.abs(q - state.info["via"]).max() < self.tolerance) | \
             (clear >= state.info["via_margin"])
 
@@ -289,18 +280,10 @@ def replan_blocked(planner: ViaPlanner, states: State, live: jax.Array, k: int,
         due = jax.vmap(planner._blocked)(qpos, info) & (live > 0) & (
             (info["via_replans"] == 0) | (since >= REPLAN_COOLDOWN))
 
-        def replan_some():
-            rows = jnp.argsort(~due, stable=True)[:k]        # the due ones first
-            take = due[rows]
-            new = jax.vmap(planner._replan_info)(
-                tuple(a[rows] for a in planner._plan_inputs(qpos, info, clearance)),
-                info["via_replans"][rows], info["step"][rows])
-            out = {}
-            for name in PLAN_KEYS:
-                old = info[name][rows]
-                out[name] = info[name].at[rows].set(jnp.where(
-                    take.reshape(take.shape + (1,) * (old.ndim - 1)), new[name], old))
-            return out
+        def replan_some():   # the first k due ones
+            return update_rows(planner._replan_info, due,
+                               (planner._plan_inputs(qpos, info, clearance),
+                                info["via_replans"], info["step"]), plan_of(info), k)[0]
 
         plan = jax.lax.cond(due.any(), replan_some, lambda: plan_of(info))
         return plan, jnp.minimum(due.sum(), k).astype(jnp.int32)

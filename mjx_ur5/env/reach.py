@@ -334,6 +334,14 @@ class UR5Reach(Env):
         (negative where they overlap)."""
         return obstacles.clearance(self.arm_geometry, qpos, boxes, self._table_top)
 
+    def path_clearance(self, qpos: jax.Array, poses: jax.Array,
+                       boxes: jax.Array) -> jax.Array:
+        """The least ``clearance`` over ``poses`` (P, n) of the actuated joints, the other
+        joints as in ``qpos`` (nq,): how close a joint-space path sampled at those poses
+        comes to ``boxes`` and the table."""
+        return obstacles.least(jax.vmap(lambda p: self.clearance(
+            qpos.at[self.actuated_qpos_index].set(p), boxes))(poses))
+
     def _draw_clear_episode(self, key: jax.Array, data: mjx.Data):
         """(target, boxes, valid, start clearance, IK pose (6,), its clearance) of a reset in
         an obstacle scene.

@@ -27,9 +27,7 @@ than the policy: ``evaluate(Shield(env), act, params, ...)``.
 Over a batch (``jax.vmap``) the choice does not run every env's fallback: it checks every
 env's whole step, then runs the subset search only for the envs whose step is not clear, in
 chunks of ``chunk`` envs (a ``custom_vmap`` rule, ``env/batching.py``). Each env gets the
-targets it would get alone. On the CPU the chunks also keep each pass's arrays small enough
-for the cache, which the capsule distances of a whole batch times 15 candidate steps times 9
-poses are not (docs/results.md, "Shielded rounds in a quarter of the time").
+targets it would get alone.
 """
 
 from __future__ import annotations
@@ -95,9 +93,7 @@ class Shield(Wrapper):
         past = cands + self.overshoot * ahead / reach
         poses = jnp.concatenate([q + self._fractions[:, None] * ahead[:, None],
                                  past[:, None]], axis=1)
-        full = jnp.broadcast_to(qpos, (*poses.shape[:2], qpos.shape[0]))
-        full = full.at[..., self.env.actuated_qpos_index].set(poses)
-        return jax.vmap(jax.vmap(lambda p: self.env.clearance(p, boxes)))(full).min(axis=1)
+        return jax.vmap(lambda path: self.env.path_clearance(qpos, path, boxes))(poses)
 
     def _clear(self, q, qpos, wanted, boxes):
         """Whether the whole step to ``wanted`` keeps the margin."""
