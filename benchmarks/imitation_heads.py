@@ -224,7 +224,8 @@ def run_head(name: str, cfg: RunConfig, seed: int, num_targets: int,
 
     heads = {None: result.head}
     if name == "clearance":   # the one network, acting at each threshold
-        teacher = ViaPlanner(make_env(cfg.env), seed=cfg.train.seed)   # imitate's own teacher
+        teacher = ViaPlanner(make_env(cfg.env), seed=cfg.train.seed,   # imitate's own teacher
+                             clearance_weight=cfg.train.teacher_clearance_weight)
         heads = {t: path_clearance_head(cfg, teacher, t) for t in thresholds}
     acts = {t: head_act(head) for t, head in heads.items()}
     run = {"train_seconds": result.wall_seconds, "compile_seconds": result.compile_seconds,

@@ -226,15 +226,18 @@ def direct_row(scene: str, seed: int, num_targets: int,
             "train_seconds": None}
 
 
-def via_row(scene: str, seed: int, num_targets: int,
-            margin: float = VIA_MARGIN) -> dict[str, Any]:
-    """The via-pose planner (``baselines.via``, keeping ``margin`` m clear) driving the
-    scene's default env; time per query = its plan at batch 1 (made once, at the episode's
+def via_row(scene: str, seed: int, num_targets: int, margin: float = VIA_MARGIN,
+            clearance_weight: float = 0.0) -> dict[str, Any]:
+    """The via-pose planner (``baselines.via``, keeping ``margin`` m clear and trading
+    ``clearance_weight`` rad of time per m of clearance) driving the scene's default env;
+    time per query = its plan at batch 1 (made once, at the episode's
     start) + each step's command and check of the way on."""
-    planner = ViaPlanner(make_env(scene=scene), margin=margin, drive=True)
+    planner = ViaPlanner(make_env(scene=scene), margin=margin, drive=True,
+                         clearance_weight=clearance_weight)
     act, params = via_actor(planner)
     row = {"method": VIA, **actor_row(planner, act, params, seed, num_targets),
-           "train_seconds": None, "via_margin": margin}
+           "train_seconds": None, "via_margin": margin,
+           "via_clearance_weight": clearance_weight}
     state = planner.reset(jax.random.PRNGKey(0))
     plan_seconds = _seconds_per_call(planner.plan, state, calls=20)
     per_command = _seconds_per_call(lambda s: (planner.command(s), planner.passes(s)), state)
@@ -285,6 +288,10 @@ def main(argv: list[str] | None = None) -> int:
                    help="add a row for the via-pose planner (mjx_ur5/baselines/via.py)")
     p.add_argument("--via-margin", type=float, default=VIA_MARGIN, metavar="M",
                    help="clearance, m, that the via-pose planner's paths keep")
+    p.add_argument("--via-clearance-weight", type=float, default=0.0, metavar="W",
+                   help="rad of path time the via-pose planner trades for each m of "
+                        "clearance (ViaPlanner's clearance_weight; 0: the quickest clear "
+                        "path)")
     p.add_argument("--shield", type=float, nargs="+", default=[0.0], metavar="MARGIN",
                    help="judge the policy and the direct move behind the safety shield "
                         "keeping each MARGIN m of clearance (0: without the shield)")
@@ -294,6 +301,8 @@ def main(argv: list[str] | None = None) -> int:
         p.error("--rates-only measures env steps/s: give --sps-envs a number of envs")
     if not args.via_margin > 0:
         p.error(f"--via-margin must be > 0 (a clearance in m), got {args.via_margin}")
+    if not args.via_clearance_weight >= 0:
+        p.error(f"--via-clearance-weight must be >= 0, got {args.via_clearance_weight}")
     pairs = []
     for item in args.scene:
         scene, _, run_dir = item.partition("=")
@@ -332,7 +341,7 @@ def main(argv: list[str] | None = None) -> int:
         if args.via_planner:
             if scene not in via_rows:
                 via_rows[scene] = via_row(scene, args.seed, args.num_targets,
-                                          args.via_margin)
+                                          args.via_margin, args.via_clearance_weight)
             rows.append(via_rows[scene])
         if args.planners:
             rows += ompl_rows(scene, args.seed, args.num_targets, args.planners,

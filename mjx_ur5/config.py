@@ -106,6 +106,10 @@ class TrainConfig:
     ``training.imitate.REPLAN_EVERY``), among those whose plan no longer holds from where
     their driver took the arm (``ViaPlanner.blocked``), so that their later steps are
     labelled with a plan from there; 0: each episode keeps the plan made at its start."""
+    teacher_clearance_weight: float = 0.0
+    """--teacher via: rad of path time that the planner trades for each m of a path's
+    clearance, up to ``baselines.via.CLEARANCE_CAP`` (``ViaPlanner``'s clearance_weight):
+    above 0 it teaches roomier paths, 0 the quickest clear one."""
     devices: int = 1
     """Devices to train on, data-parallel: the envs, their observations and the replay buffer
     are split evenly over them, the networks and optimisers replicated, each update samples
@@ -124,6 +128,9 @@ class TrainConfig:
             value = getattr(self, name)
             if not isinstance(value, int) or value < 0:
                 raise ValueError(f"{name} must be an integer >= 0, got {value!r}")
+        if not self.teacher_clearance_weight >= 0:
+            raise ValueError(f"teacher_clearance_weight must be >= 0, got "
+                             f"{self.teacher_clearance_weight}")
         if self.updates_per_step < 0:
             raise ValueError(f"updates_per_step must be >= 0, got {self.updates_per_step}")
         if self.exploration_noise < 0:

@@ -137,6 +137,8 @@ def test_replans_change_the_labels_of_the_networks_episodes_and_nothing_else():
     assert 1 <= int(counts2["replans"]) <= 2 * 30
     with pytest.raises(ValueError, match="imitation_replans"):
         TrainConfig(imitation_replans=-1)
+    with pytest.raises(ValueError, match="teacher_clearance_weight"):
+        TrainConfig(teacher_clearance_weight=-0.5)
 
 
 def test_fit_moves_the_actor_onto_its_labels():

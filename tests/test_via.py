@@ -100,10 +100,12 @@ def test_a_batch_gets_the_plans_each_episode_gets_alone():
     candidates only where it does not hold, ``chunk`` episodes at a time: each episode's
     plan is the one it gets alone, where every candidate is checked (the same candidate,
     found or not, by the same margin). The batch holds
-    detours (several passes of 3) and direct moves; a 1-via planner's too."""
+    detours (several passes of 3) and direct moves; a 1-via planner's too, and one that
+    trades time for clearance, whose direct move holds by another bound."""
     env = make_env(scene="clutter.xml", action_mode="residual")
     keys = jax.random.split(jax.random.PRNGKey(4), 24)
-    for planner in (ViaPlanner(env, chunk=3), ViaPlanner(env, num_via=1, chunk=3)):
+    for planner in (ViaPlanner(env, chunk=3), ViaPlanner(env, num_via=1, chunk=3),
+                    ViaPlanner(env, chunk=3, clearance_weight=20.0)):
         batch = jax.jit(jax.vmap(planner.reset))(keys)
         one = jax.jit(planner.reset)
         alone = [one(k) for k in keys]
@@ -118,6 +120,32 @@ def test_a_batch_gets_the_plans_each_episode_gets_alone():
                 err_msg=name)
 
 
+def test_a_clearance_weight_keeps_the_clear_path_of_least_cost():
+    """With clearance_weight w the plan is, among the candidates clear by its margin, the
+    one of least time - w * min(clearance, cap), by hand from ``candidates``; on clutter's
+    starts it keeps paths with more room than the quickest, at some cost in time."""
+    from mjx_ur5.baselines.via import CLEARANCE_CAP
+
+    env = make_env(scene="clutter.xml", action_mode="residual")
+    keys = jax.random.split(jax.random.PRNGKey(7), 48)
+    quickest = jax.vmap(ViaPlanner(env).reset)(keys)
+    planner = ViaPlanner(env, clearance_weight=20.0)
+    states = jax.vmap(planner.reset)(keys)
+    _, clear, time = (np.asarray(a) for a in jax.vmap(planner.candidates)(states))
+    margin = np.asarray(states.info["via_margin"])[:, None]
+    cost = np.where(clear >= margin, time - 20.0 * np.minimum(clear, CLEARANCE_CAP), np.inf)
+    found = (clear >= margin).any(axis=1)
+    expected = np.where(found, cost.argmin(axis=1), 0)
+    np.testing.assert_array_equal(states.info["via_index"], expected)
+    np.testing.assert_array_equal(states.info["via_found"], found)
+    rows = np.arange(len(keys))
+    fast = np.asarray(quickest.info["via_index"])
+    changed = expected != fast
+    assert changed.sum() >= 3, (expected, fast)
+    assert (clear[rows, expected] > clear[rows, fast])[changed].all()
+    assert (time[rows, expected] >= time[rows, fast])[changed].all()
+
+
 def test_planner_refuses_what_it_cannot_plan():
     with pytest.raises(ValueError, match="none"):
         ViaPlanner(make_env())
@@ -129,6 +157,8 @@ def test_planner_refuses_what_it_cannot_plan():
         via_actor(ViaPlanner(make_env(scene="pillar.xml")))
     with pytest.raises(ValueError, match="chunk"):
         ViaPlanner(make_env(scene="pillar.xml"), chunk=0)
+    with pytest.raises(ValueError, match="clearance_weight"):
+        ViaPlanner(make_env(scene="pillar.xml"), clearance_weight=-1.0)
 
 
 def _detour_states(planner: ViaPlanner, count: int):

@@ -5,7 +5,10 @@ meets an obstacle. This planner keeps the same way of moving and adds one choice
 to command first. At each episode's start it checks ``num_via`` + 1 candidate paths with the
 env's own capsule distances (``UR5Reach.clearance``) against the episode's boxes and the
 table, and keeps the quickest that keeps ``margin`` of clearance (or, where the start or
-the goal is closer than that to an obstacle, their clearance):
+the goal is closer than that to an obstacle, their clearance). With a ``clearance_weight``
+w > 0 it keeps the clear path of least time - w * min(clearance, ``CLEARANCE_CAP``)
+instead: a path with more room costs a little more time, which leaves a driver that follows
+the path only roughly (the network being taught) more room for its errors. The candidates:
 
   - the direct move: command the goal (the tool-down IK pose that the env's reset found clear);
   - for each via pose v: command v until the servo targets reach it, then the goal. The via
@@ -59,6 +62,7 @@ REACH = 1.0       # rad: largest offset of a via pose from the goal, per joint
 SAMPLES = 24      # poses checked along each leg, both ends included
 MARGIN = 0.02     # m: clearance every checked pose keeps
 TOLERANCE = 0.05  # rad: the arm this close to the via (every joint) counts as there
+CLEARANCE_CAP = 0.05  # m: clearance past this earns a path nothing more (clearance_weight)
 REPLAN_COOLDOWN = 10  # steps: an episode re-planned is not re-planned again sooner
 BLOCK_SAMPLES = 8     # poses checked along the rest of a plan's path, both ends included
 
@@ -69,7 +73,8 @@ class ViaPlanner(Wrapper):
 
     def __init__(self, env: Env, num_via: int = NUM_VIA, samples: int = SAMPLES,
                  margin: float = MARGIN, tolerance: float = TOLERANCE, reach: float = REACH,
-                 seed: int = 0, drive: bool = False, chunk: int | None = None):
+                 seed: int = 0, drive: bool = False, chunk: int | None = None,
+                 clearance_weight: float = 0.0):
         super().__init__(env)
         cfg = env.cfg
         if not getattr(env, "has_obstacles", False):
@@ -81,6 +86,9 @@ class ViaPlanner(Wrapper):
         if num_via < 0 or samples < 2 or not margin > 0 or not tolerance > 0 or not reach > 0:
             raise ValueError(f"need num_via >= 0, samples >= 2 and margin, tolerance, reach "
                              f"> 0, got {num_via}, {samples}, {margin}, {tolerance}, {reach}")
+        if not clearance_weight >= 0:
+            raise ValueError(f"need clearance_weight >= 0 (rad of path time per m of "
+                             f"clearance), got {clearance_weight}")
         if cfg.action_mode == "residual" and reach > cfg.residual_range:
             raise ValueError(f"via poses up to {reach} rad from the goal cannot be commanded "
                              f"with residual_range {cfg.residual_range}: lower the reach")
@@ -90,6 +98,7 @@ class ViaPlanner(Wrapper):
         self.fractions = jnp.linspace(0.0, 1.0, samples)
         self._block_fractions = jnp.linspace(0.0, 1.0, BLOCK_SAMPLES)
         self.margin, self.tolerance, self.drive = margin, tolerance, drive
+        self.clearance_weight = float(clearance_weight)
         self.chunk = default_chunk() if chunk is None else chunk
         if self.chunk < 1:
             raise ValueError(f"need chunk >= 1, got {chunk}")
@@ -155,19 +164,24 @@ class ViaPlanner(Wrapper):
         nodes, clearance, time = self._candidates(qpos, start, goal, boxes)
         margin = self._margin(pose_clearance, goal_clearance)
         clear = clearance >= margin
-        time_of = jnp.where(clear, time, jnp.inf)
-        best = jnp.where(clear.any(), jnp.argmin(time_of), 0)
+        cost = time - self.clearance_weight * jnp.minimum(clearance, CLEARANCE_CAP)
+        best = jnp.where(clear.any(), jnp.argmin(jnp.where(clear, cost, jnp.inf)), 0)
         return nodes[best], goal, best, clear.any(), margin
 
     def _direct(self, qpos, start, goal, boxes, pose_clearance, goal_clearance):
         """Whether the plan of one episode is the direct move because that is clear and no
-        candidate is quicker (the max-norm triangle inequality makes none quicker, up to
-        rounding), and the plan's margin."""
+        candidate can cost less (with ``clearance_weight`` 0: none is quicker, which the
+        max-norm triangle inequality makes so up to rounding; else none is quicker by more
+        than the weight times the direct move's clearance short of the cap), and the plan's
+        margin."""
         margin = self._margin(pose_clearance, goal_clearance)
         _, time = self._nodes(start, goal)
         legs = jnp.concatenate([self.servo_path(start, goal), self.servo_path(goal, goal)])
-        quickest = time[0] <= time[1:].min() if time.shape[0] > 1 else True
-        return (self.env.path_clearance(qpos, legs, boxes) >= margin) & quickest, margin
+        clearance = self.env.path_clearance(qpos, legs, boxes)
+        # Every other candidate's cost is at least its time - weight * cap.
+        shortfall = self.clearance_weight * (CLEARANCE_CAP - jnp.minimum(clearance, CLEARANCE_CAP))
+        cheapest = time[0] + shortfall <= time[1:].min() if time.shape[0] > 1 else True
+        return (clearance >= margin) & cheapest, margin
 
     def _plan_batch(self, size, batched, *args):
         """``_plan_one`` over a batch of ``size`` episodes: the direct move is checked for

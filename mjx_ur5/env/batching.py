@@ -16,8 +16,9 @@ import jax
 import jax.numpy as jnp
 
 CHUNK = {"cpu": 16}   # rows per pass by backend (CPU: 16 as fast as 64, or faster)
-CHUNK_OTHER = 4096    # elsewhere: wide, so that a GPU batch needs one pass or a few (not
-                      # yet timed on a GPU: benchmarks/batched_checks.py)
+CHUNK_OTHER = 1024    # elsewhere: a GPU batch of a few thousand rows in a few passes, each
+                      # narrower than the batch, so that the rows left out cost nothing
+                      # (benchmarks/batched_checks.py times the choice)
 
 
 def default_chunk() -> int:

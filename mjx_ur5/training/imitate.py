@@ -223,7 +223,7 @@ def imitate(cfg: RunConfig, run_dir: Path,
                          f"{cfg.env.scene!r} has none (use an obstacle scene, e.g. "
                          "--scene clutter.xml)")
     try:
-        teacher = ViaPlanner(env, seed=tc.seed)
+        teacher = ViaPlanner(env, seed=tc.seed, clearance_weight=tc.teacher_clearance_weight)
     except ValueError as err:   # an action mode or residual range the planner cannot use
         raise ImitationError(f"--teacher via: {err}") from err
     head = make_head(cfg, teacher)
