@@ -16,8 +16,8 @@ import jax
 import jax.numpy as jnp
 
 CHUNK = {"cpu": 16}   # rows per pass by backend (CPU: 16 as fast as 64, or faster)
-CHUNK_OTHER = 1024    # elsewhere: a GPU batch of a few thousand rows in a few passes, each
-                      # narrower than the batch, so that the rows left out cost nothing
+CHUNK_OTHER = 1024    # elsewhere: passes narrower than a GPU batch of a few thousand rows,
+                      # so that the branch runs for a few passes' rows, not for every row
                       # (benchmarks/batched_checks.py times the choice)
 
 
