@@ -230,8 +230,8 @@ def via_row(scene: str, seed: int, num_targets: int, margin: float = VIA_MARGIN,
             clearance_weight: float = 0.0) -> dict[str, Any]:
     """The via-pose planner (``baselines.via``, keeping ``margin`` m clear and trading
     ``clearance_weight`` rad of time per m of clearance) driving the scene's default env;
-    time per query = its plan at batch 1 (made once, at the episode's
-    start) + each step's command and check of the way on."""
+    time per query = its plan at batch 1 (made once, at the episode's start) + each step's
+    command and check of the way on."""
     planner = ViaPlanner(make_env(scene=scene), margin=margin, drive=True,
                          clearance_weight=clearance_weight)
     act, params = via_actor(planner)

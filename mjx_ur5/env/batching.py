@@ -15,10 +15,11 @@ from collections.abc import Callable, Sequence
 import jax
 import jax.numpy as jnp
 
-CHUNK = {"cpu": 16}   # rows per pass by backend (CPU: 16 as fast as 64, or faster)
-CHUNK_OTHER = 1024    # elsewhere: passes narrower than a GPU batch of a few thousand rows,
-                      # so that the branch runs for a few passes' rows, not for every row
-                      # (benchmarks/batched_checks.py times the choice)
+# Rows per pass by backend, as benchmarks/batched_checks.py chose them (docs/results.md):
+# narrow on the CPU; elsewhere narrower than a GPU batch of a few thousand rows, so that the
+# branch runs for a few passes' rows rather than for every row.
+CHUNK = {"cpu": 16}
+CHUNK_OTHER = 1024
 
 
 def default_chunk() -> int:
