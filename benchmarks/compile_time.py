@@ -136,7 +136,8 @@ def iteration_parts(env, cfg, state_shape) -> dict:
     them for: ``env_part``, its K auto-resetting batched env steps (given actions),
     ``step_part``, the same steps without the resets, and ``update_part``, its U gradient
     updates (each on a batch sampled from the buffer). Inside the env steps, MJX's own
-    share: ``physics_part``, the K steps' physics substeps (``mjx.step``) alone, as
+    share: ``physics_part``, the K steps' physics substeps (the env's ``physics_step``:
+    ``mjx.step``, or the chain step with ``--physics chain``) alone, as
     env_sps.py's raw rollout runs them, and ``kinematics_part``, one batched
     ``mjx.kinematics``, the part of ``mjx.step`` that a hand-written kinematic chain could
     replace."""
@@ -151,7 +152,7 @@ def iteration_parts(env, cfg, state_shape) -> dict:
     tc = cfg.train
     venv = batched_env(env, cfg)
     model = env.mjx_model
-    physics_part = make_physics_rollout(model, cfg.env.physics_substeps,
+    physics_part = make_physics_rollout(env.physics_step, cfg.env.physics_substeps,
                                         tc.steps_per_iteration)
 
     def kinematics_part(data):

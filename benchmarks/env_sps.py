@@ -8,8 +8,8 @@ key), each a ``lax.scan`` of ``--chunk`` control steps called repeatedly with it
 
   env   ``AutoResetVmap(make_env(), num_envs).step`` with uniform random actions in [-1, 1],
         drawn inside the jit, state carried from step to step: what training runs.
-  raw   ``vmap(fori_loop(physics_substeps, mjx.step))`` of the same model on the states' mjx.Data,
-        servo targets left as reset set them: the physics alone.
+  raw   ``vmap(fori_loop(physics_substeps, env.physics_step))`` (``mjx.step``) on the
+        states' mjx.Data, servo targets left as reset set them: the physics alone.
 
 Compile time (``jitted.lower(shapes)`` then ``.compile()``) is timed apart from the run; one
 warm-up call, then ``--repeats`` timed runs of ``--steps`` control steps (or of about
@@ -89,7 +89,6 @@ from typing import Any
 XLA_FLAGS_FROM_CALLER = os.environ.get("XLA_FLAGS")
 
 import jax  # noqa: E402
-from mujoco import mjx  # noqa: E402
 
 from mjx_ur5.env import AutoResetVmap, EnvConfig, make_env  # noqa: E402
 
@@ -218,11 +217,12 @@ def make_env_rollout(batched: AutoResetVmap, chunk: int) -> Callable:
     return rollout
 
 
-def make_physics_rollout(model: mjx.Model, physics_substeps: int, chunk: int) -> Callable:
-    """``data -> data``: ``chunk`` control steps of ``physics_substeps`` ``mjx.step`` each."""
+def make_physics_rollout(substep: Callable, physics_substeps: int, chunk: int) -> Callable:
+    """``data -> data``: ``chunk`` control steps of ``physics_substeps`` calls of ``substep``
+    (``data -> data``, one env's physics timestep: the env's ``physics_step``) each."""
 
     def one_env(data):
-        return jax.lax.fori_loop(0, physics_substeps, lambda _, d: mjx.step(model, d), data)
+        return jax.lax.fori_loop(0, physics_substeps, lambda _, d: substep(d), data)
 
     batched_step = jax.vmap(one_env)
 
@@ -329,7 +329,7 @@ def measure_batch(num_envs: int, steps: int | None, seconds: float, chunk: int, 
             make_env_rollout(batched, chunk), make_env_carry, jax.eval_shape(make_env_carry),
             chunk, steps, seconds, "the env rollout")
         raw_prepared = prepare_rollout(
-            make_physics_rollout(env.mjx_model, substeps, chunk),
+            make_physics_rollout(env.physics_step, substeps, chunk),
             lambda: reset(reset_key).pipeline_state, state_shapes.pipeline_state,
             chunk, steps, seconds, "the raw physics rollout")
         time_interleaved([env_prepared, raw_prepared], repeats)

@@ -82,7 +82,9 @@ def run_worker(entry: dict, args: argparse.Namespace, out: Path) -> dict:
            "--eval-every", str(args.eval_every), "--brax-steps", str(args.brax_steps),
            "--brax-evals", str(args.brax_evals), "--brax-envs", str(args.brax_envs),
            "--sac-batch", str(args.sac_batch), "--sac-updates", str(args.sac_updates),
-           "--sac-replay", str(args.sac_replay), "--", *entry["flags"]]
+           "--sac-replay", str(args.sac_replay),
+           *(["--brax-physics", args.brax_physics] if args.brax_physics else []),
+           "--", *entry["flags"]]
     env = {k: v for k, v in os.environ.items()
            if k not in ("JAX_COMPILATION_CACHE_DIR", "MJX_UR5_COMPILE_CACHE")}
     env["JAX_ENABLE_COMPILATION_CACHE"] = "false"
@@ -249,6 +251,9 @@ def _shared_flags(p: argparse.ArgumentParser) -> None:
                         "(default: our GPU preset's 4 samples per transition)")
     p.add_argument("--sac-replay", type=int, default=1_000_000,
                    help="SAC's replay capacity (default: our buffer size)")
+    p.add_argument("--brax-physics", choices=("mjx", "chain"), default=None,
+                   help="the env's physics code for Brax's trainers (EnvConfig.physics; "
+                        "default: that of train.py's preset on this backend)")
 
 
 def race_clock() -> float:
@@ -316,7 +321,13 @@ def worker_brax(args: argparse.Namespace) -> dict:
     own = {"sac": dict(batch_size=args.sac_batch, grad_updates_per_step=args.sac_updates,
                        max_replay_size=args.sac_replay)}
     s = SETTINGS[args.name](args.brax_envs, args.seed, **own.get(args.name, {}))
-    env = make_env()
+    from mjx_ur5.config import backend_defaults
+    from mjx_ur5.env import EnvConfig
+
+    # The env train.py's preset on this backend trains on, with Brax's own settings.
+    physics = args.brax_physics or backend_defaults(jax.default_backend()).get(
+        "env", {}).get("physics", EnvConfig().physics)
+    env = make_env(physics=physics)
     keys = target_set_keys(args.eval_seed, args.eval_targets)
     key = RATE_KEYS[args.criterion]
     curve: list[list[float]] = []
@@ -347,7 +358,8 @@ def worker_brax(args: argparse.Namespace) -> dict:
     # Brax evaluates once before training (step 0): its start-up is counted to there; the
     # compilation of its training step falls in its first epoch.
     startup = curve[0][0] if curve else race_clock()
-    return outcome(curve, startup, compile_s=None, settings=s, stopped=state["stopped"])
+    return outcome(curve, startup, compile_s=None, settings=dict(s, env_physics=physics),
+                   stopped=state["stopped"])
 
 
 def worker(argv: list[str]) -> None:

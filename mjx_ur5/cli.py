@@ -16,7 +16,7 @@ import typing
 from typing import Any
 
 from mjx_ur5.config import TEACHERS, RunConfig, TrainConfig, backend_defaults
-from mjx_ur5.env.config import ACTION_MODES, EnvConfig
+from mjx_ur5.env.config import ACTION_MODES, PHYSICS, EnvConfig
 from mjx_ur5.learner.agent import LearnerConfig
 from mjx_ur5.messages import OneLineParser
 
@@ -59,6 +59,8 @@ def _add_field(group, field: dataclasses.Field, hint, default: Any, doc: str) ->
             kwargs["choices"] = TEACHERS
         if field.name == "action_mode":
             kwargs["choices"] = ACTION_MODES
+        if field.name == "physics":
+            kwargs["choices"] = PHYSICS
         if field.name == "success_rule":
             kwargs["choices"] = ("pose", "arrive")
     group.add_argument(_flag(field.name), help=help_text, **kwargs)

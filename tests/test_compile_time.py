@@ -6,7 +6,6 @@ from __future__ import annotations
 import jax
 import mujoco
 import numpy as np
-from mujoco import mjx
 
 from benchmarks import compile_time, report
 from mjx_ur5.cli import build_parser, config_from_args
@@ -73,7 +72,7 @@ def test_parts_are_the_iterations_env_steps_and_updates():
     data = state.env_state.pipeline_state
     program, _ = parts["physics_part"]
     moved = program(data)
-    substeps = jax.jit(jax.vmap(lambda d: mjx.step(env.mjx_model, d)))
+    substeps = jax.jit(jax.vmap(env.physics_step))
     expected = data
     for _ in range(cfg.train.steps_per_iteration * cfg.env.physics_substeps):
         expected = substeps(expected)

@@ -75,7 +75,7 @@ def test_a_worker_killed_before_its_result_keeps_its_curve(tmp_path, monkeypatch
     args = argparse.Namespace(criterion="pose", budget=10.0, grace=1.0, eval_targets=1000,
                               eval_seed=1000, eval_every=2_000_000, brax_steps=1,
                               brax_evals=1, brax_envs=1, sac_batch=1, sac_updates=1,
-                              sac_replay=1)
+                              sac_replay=1, brax_physics=None)
     entry = {"name": "td3", "kind": "ours", "seed": 0, "flags": ["--algo", "td3"]}
 
     def killed_worker(cmd, env, timeout):

@@ -12,6 +12,7 @@ SCENE_DIR = Path(__file__).resolve().parents[2] / "scenes"
 ARM_JOINTS = ("shoulder_pan", "shoulder_lift", "elbow", "wrist_1", "wrist_2", "wrist_3")
 ACTION_MODES = ("absolute", "delta", "residual")
 SUCCESS_RULES = ("pose", "arrive")
+PHYSICS = ("mjx", "chain")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -60,6 +61,10 @@ class EnvConfig:
     """Time between two actions, the paper's time between d_p and d_c."""
     physics_substeps: int = 5
     """MuJoCo steps per control step; the physics timestep is control_dt / physics_substeps."""
+    physics: str = "mjx"
+    """Which code runs the MuJoCo step: 'mjx' (MuJoCo's whole pipeline in JAX, mjx.step) or
+    'chain' (the same model's step written out for its one chain of hinges,
+    mjx_ur5/env/chain.py, which compiles far smaller; docs/design.md, "Physics")."""
     episode_length: int = 200
     """Control steps before truncation (T in Algorithm 1)."""
 
@@ -180,6 +185,8 @@ def validate(cfg: EnvConfig) -> None:
     if cfg.success_rule not in SUCCESS_RULES:
         raise ValueError(f"success_rule must be one of {SUCCESS_RULES}, got "
                          f"{cfg.success_rule!r}")
+    if cfg.physics not in PHYSICS:
+        raise ValueError(f"physics must be one of {PHYSICS}, got {cfg.physics!r}")
     if cfg.action_mode not in ACTION_MODES:
         raise ValueError(f"action_mode must be one of {ACTION_MODES}, got {cfg.action_mode!r}")
     positive = ("control_dt", "max_joint_speed", "residual_range", "arrive_threshold",

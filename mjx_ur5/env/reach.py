@@ -44,6 +44,7 @@ from mujoco import mjx
 
 from mjx_ur5 import kinematics
 from mjx_ur5.env import obstacles, targets
+from mjx_ur5.env.chain import ChainPhysics
 from mjx_ur5.env.config import ARM_JOINTS, EnvConfig, scene_path
 from mjx_ur5.env.success import DOWN, success_flags
 
@@ -125,6 +126,9 @@ class UR5Reach(Env):
         self._held = jnp.asarray(cfg.held_positions, dtype=jnp.float32)
         self.max_joint_step = cfg.max_joint_speed * cfg.control_dt  # rad per control step
         self._data0 = mjx.make_data(self.mjx_model, device=device)
+        # The physics substep: mjx.step, or the same model's step for its chain of hinges
+        # (from_model refuses a model outside that case, with the reason).
+        self.chain = ChainPhysics.from_model(m) if cfg.physics == "chain" else None
         self._init_obstacles()
 
     def _init_obstacles(self) -> None:
@@ -241,7 +245,7 @@ class UR5Reach(Env):
             # The pose after every substep (the last one after the hard stop), checked in one
             # batched call: one set of kernels instead of one per substep.
             def substep(d, _):
-                d = mjx.step(self.mjx_model, d)
+                d = self.physics_step(d)
                 return d, d.qpos
 
             data, poses = jax.lax.scan(substep, data, None, length=cfg.physics_substeps)
@@ -250,8 +254,8 @@ class UR5Reach(Env):
             clear = obstacles.least(jax.vmap(self.clearance, in_axes=(0, None))(
                 poses, state.info["obstacles"]))
         else:
-            data = jax.lax.fori_loop(0, cfg.physics_substeps,
-                                     lambda _, d: mjx.step(self.mjx_model, d), data)
+            data = jax.lax.fori_loop(0, cfg.physics_substeps, lambda _, d: self.physics_step(d),
+                                     data)
             data, stops = self._hard_stop(data)
         data = self._kinematics(data)
 
@@ -436,6 +440,17 @@ class UR5Reach(Env):
         """|o_e - o_d|: norm of the tool axis minus straight down (0 down, 2 up)."""
         tool_axis = data.site_xmat[self._ee].reshape(3, 3)[:, 2]
         return jnp.linalg.norm(tool_axis - DOWN)
+
+    def physics_step(self, data: mjx.Data) -> mjx.Data:
+        """One physics timestep of ``cfg.physics``'s code (``mjx.step`` for 'mjx').
+
+        With 'chain' only qpos, qvel and time advance; the other derived fields (qacc,
+        forces, body poses) keep their last values, as the task reads none of them (its
+        sites come from ``_kinematics``)."""
+        if self.chain is None:
+            return mjx.step(self.mjx_model, data)
+        qpos, qvel = self.chain.step(data.qpos, data.qvel, data.ctrl)
+        return data.replace(qpos=qpos, qvel=qvel, time=data.time + self.chain.timestep)
 
     def _hard_stop(self, data: mjx.Data) -> tuple[mjx.Data, jax.Array]:
         q = data.qpos[self.actuated_qpos_index]
