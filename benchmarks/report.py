@@ -445,6 +445,9 @@ def render_compile_time(document: dict[str, Any]) -> str:
              f"{first['batch_size']:,}, {first['steps_per_iteration']} env steps and "
              f"{first['updates_per_iteration']} updates per iteration, "
              f"{first['num_eval_targets']:,} held-out targets" if first else "")
+    flags = document.get("settings", {}).get("train_flags")
+    if flags:
+        shape += f"; train.py flags `{' '.join(flags)}`"
     return "\n".join([
         run_line(document) + "\n",
         f"Start-up in seconds, a fresh process per flag set ({shape}), each phase timed apart; "

@@ -253,8 +253,10 @@ def _build(cls, values: dict[str, Any]):
 # a moving average of the actor over about 205k env steps (0.005 per 1,024-step iteration); the
 # GPU preset fills a GPU with 4,096 envs and batch 4,096 at 4 updates per batched env step,
 # spreads the exploration noise over the envs (0.02 on env 0 to 0.4 on the last), saves an
-# average of the actor over about 330k env steps (0.2 per 65k-step iteration) and learns with
-# TD3, which reached 99% pose success in both cold GPU races where DDPG peaked below it.
+# average of the actor over about 1.3M env steps (0.05 per 65k-step iteration), learns with
+# TD3, which reached 99% pose success in both cold GPU races where DDPG peaked below it, and
+# steps the physics with the serial-chain step, which compiles in half the time of mjx.step
+# (docs/results.md, "Time to success on one GPU").
 CPU_DEFAULTS: dict[str, dict[str, Any]] = {
     "train": {"num_envs": 64, "batch_size": 256, "updates_per_step": 1.0,
               "total_env_steps": 8_000_000, "time_limit_minutes": 13.5,
@@ -267,9 +269,10 @@ GPU_DEFAULTS: dict[str, dict[str, Any]] = {
     "train": {"num_envs": 4096, "batch_size": 4096, "updates_per_step": 4.0,
               "total_env_steps": 100_000_000, "num_eval_targets": 1000,
               "eval_every": 2_000_000, "checkpoint_every": 20_000_000,
-              "exploration_noise": 0.02, "exploration_noise_max": 0.4, "policy_average": 0.2,
+              "exploration_noise": 0.02, "exploration_noise_max": 0.4, "policy_average": 0.05,
               "devices": 0},
     "learner": {"algo": "td3"},
+    "env": {"physics": "chain"},
 }
 # Algorithm 1 as the paper states it: one env, one update of batch 512 after every env step,
 # the one-step target, N = 215 episodes of T = 200 steps (43,000 env steps), the paper's reward

@@ -57,3 +57,9 @@ def test_gpu_preset_learns_with_td3_and_cpu_with_ddpg():
     assert _config("gpu").learner.algo == "td3"
     assert _config("cpu").learner.algo == "ddpg" and _config("paper").learner.algo == "ddpg"
     assert _config("gpu", ["--algo", "ddpg"]).learner.algo == "ddpg"
+
+
+def test_gpu_preset_steps_the_chain_physics_and_cpu_mjx():
+    assert _config("gpu").env.physics == "chain"
+    assert _config("cpu").env.physics == "mjx" and _config("paper").env.physics == "mjx"
+    assert _config("gpu", ["--physics", "mjx"]).env.physics == "mjx"

@@ -301,6 +301,9 @@ def test_compile_time_table():
     failed = row_of(text, "`--xla_gpu_no_such_flag`")
     assert failed[1] == "failed: exit -6: unknown flag"
     assert "DDPG, 4,096 envs, batch 4,096, 16 env steps and 64 updates" in text
+    assert "train.py flags" not in text
+    with_flags = dict(COMPILE_TIME, settings={"train_flags": ["--physics", "chain"]})
+    assert "targets; train.py flags `--physics chain`)" in report.render_compile_time(with_flags)
 
 
 def test_run_labels_date_the_runs_that_share_a_device():
