@@ -26,12 +26,12 @@ scene gets OMPL rows only) on the held-out set ``valid_target_set_keys(env, --se
 - the OMPL sweep for each planner and time limit: its executed paths re-checked per physics
   substep in C MuJoCo, and time per query = IK + planning + simplification;
 - env steps/s of the scene against the free-space task, timed in turn in this process
-  (``--sps-envs`` envs, random actions, compile apart), with training's batch
+  (``--sps-envs`` envs, random actions, compile apart, ``--sps-physics``), with training's batch
   (``default_reset_slots``) and, for the record, one that resets every env on every step.
 
 Output: {"benchmark": "obstacles", "device", "date", "versions", "seed", "scenes":
 [{"scene", "num_targets", "env_steps_per_s", "free_space_env_steps_per_s", "sps_ratio",
-"env_steps_per_s_reset_all", "sps_envs",
+"env_steps_per_s_reset_all", "sps_envs", "sps_physics",
 "rows": [{"method", "success_rate", "pose_success_rate", "collision_rate",
 "recheck_contact_rate", "seconds_per_query", "train_seconds", "timeout_rate",
 "stalled_rate", "pose_success_rate_detoured", "pose_success_rate_direct", ...}]}]}.
@@ -69,16 +69,16 @@ from mjx_ur5.evaluation.evaluate import checkpoint_actor, evaluate  # noqa: E402
 from mjx_ur5.evaluation.policy import load_policy  # noqa: E402
 
 
-def env_rates(scenes: list[str], num_envs: int, chunk: int = 20,
-              repeats: int = 5) -> dict[str, dict[str, float]]:
+def env_rates(scenes: list[str], num_envs: int, chunk: int = 20, repeats: int = 5,
+              physics: str = "mjx") -> dict[str, dict[str, float]]:
     """Env steps/s of each scene under random actions (``env_sps``'s rollout), compilation
     excluded: ``{scene: {"default": ..., "reset_all": ...}}``, the batch as training builds it
     (``default_reset_slots``) and one that resets every env on every step. All rollouts are
     compiled first and then timed in turn, ``repeats`` rounds, best round kept, so that every
-    rate sees the same machine load."""
+    rate sees the same machine load. ``physics`` is every env's ``EnvConfig.physics``."""
     rollouts = {}
     for scene in scenes:
-        env = make_env(scene=scene)
+        env = make_env(scene=scene, physics=physics)
         default = default_reset_slots(env, num_envs)
         # Free space's default batch is the one that resets every env: timed once.
         modes = {"default": default} if default is None else {"default": default,
@@ -282,6 +282,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--workers", type=int, default=0, help="OMPL processes (0: one per core)")
     p.add_argument("--sps-envs", type=int, default=256,
                    help="envs of the env steps/s comparison (0 skips it)")
+    p.add_argument("--sps-physics", choices=("mjx", "chain"), default="mjx",
+                   help="the physics code (EnvConfig.physics) of the env-rate comparison")
     p.add_argument("--rates-only", action="store_true",
                    help="measure only the env steps/s comparison (--sps-envs), no rows")
     p.add_argument("--via-planner", action=argparse.BooleanOptionalAction, default=True,
@@ -313,7 +315,7 @@ def main(argv: list[str] | None = None) -> int:
         pairs.append((scene, Path(run_dir) if run_dir else None))
     args.json.parent.mkdir(parents=True, exist_ok=True)
     rates = env_rates(["reach.xml"] + [scene for scene, _ in pairs],
-                      args.sps_envs) if args.sps_envs else {}
+                      args.sps_envs, physics=args.sps_physics) if args.sps_envs else {}
     free = rates.get("reach.xml", {}).get("default")
     print(f"[obstacles] env steps/s at {args.sps_envs} envs: {rates}", flush=True)
     document = {"benchmark": "obstacles", "device": device_info(),
@@ -355,7 +357,7 @@ def main(argv: list[str] | None = None) -> int:
             "scene": scene, "num_targets": args.num_targets, "env_steps_per_s": sps,
             "free_space_env_steps_per_s": free,
             "env_steps_per_s_reset_all": rates.get(scene, {}).get("reset_all"),
-            "sps_envs": args.sps_envs,
+            "sps_envs": args.sps_envs, "sps_physics": args.sps_physics,
             "sps_ratio": sps / free if sps and free else None, "rows": rows})
         args.json.write_text(json.dumps(document, indent=1))   # after each scene
         for row in rows:

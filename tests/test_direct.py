@@ -130,22 +130,24 @@ def test_residual_mode_is_refused_where_it_cannot_run(tmp_path):
 
 
 def test_obstacles_benchmark_rates_only_writes_rates_and_no_rows(tmp_path, monkeypatch):
-    """--rates-only: each scene's entry holds its env steps/s against free space and no rows
-    (the rates themselves come from ``env_rates``, stood in for here: the ratio is what the
-    benchmark computes from them); without --sps-envs it is refused."""
+    """--rates-only: each scene's entry holds its env steps/s against free space (on the
+    --sps-physics asked for) and no rows (the rates themselves come from ``env_rates``,
+    stood in for here: the ratio is what the benchmark computes from them); without
+    --sps-envs it is refused."""
     asked = []
 
-    def rates(scenes, num_envs):
-        asked.append((scenes, num_envs))
+    def rates(scenes, num_envs, physics):
+        asked.append((scenes, num_envs, physics))
         return {"reach.xml": {"default": 1000.0, "reset_all": 1000.0},
                 "pillar.xml": {"default": 600.0, "reset_all": 300.0}}
     monkeypatch.setattr(obstacles_benchmark, "env_rates", rates)
     out = tmp_path / "rates.json"
     assert obstacles_benchmark.main(["--json", str(out), "--scene", "pillar.xml",
-                                     "--rates-only", "--sps-envs", "32"]) == 0
-    assert asked == [(["reach.xml", "pillar.xml"], 32)]
+                                     "--rates-only", "--sps-envs", "32",
+                                     "--sps-physics", "chain"]) == 0
+    assert asked == [(["reach.xml", "pillar.xml"], 32, "chain")]
     (scene,) = json.loads(out.read_text())["scenes"]
-    assert scene["rows"] == [] and scene["sps_envs"] == 32
+    assert scene["rows"] == [] and scene["sps_envs"] == 32 and scene["sps_physics"] == "chain"
     assert scene["env_steps_per_s"] == 600.0 and scene["env_steps_per_s_reset_all"] == 300.0
     assert scene["sps_ratio"] == pytest.approx(0.6)
     with pytest.raises(SystemExit):
