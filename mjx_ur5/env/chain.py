@@ -41,13 +41,6 @@ def _quat_to_mat(q: np.ndarray) -> np.ndarray:
                      [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)]])
 
 
-def _skew(v: jax.Array) -> jax.Array:
-    x, y, z = v[0], v[1], v[2]
-    zero = jnp.zeros_like(x)
-    return jnp.stack([jnp.stack([zero, -z, y]), jnp.stack([z, zero, -x]),
-                      jnp.stack([-y, x, zero])])
-
-
 def _axis_rotation(axis: np.ndarray, angle: jax.Array) -> jax.Array:
     """Rotation by ``angle`` about the unit ``axis`` (Rodrigues)."""
     k = jnp.asarray(np.array([[0, -axis[2], axis[1]], [axis[2], 0, -axis[0]],
@@ -223,7 +216,7 @@ class ChainPhysics:
         """qacc (nv,) at (qpos, qvel) under ``ctrl`` (nu,)."""
         rots, jv, jw = self._jacobians(qpos)
         # COM and angular accelerations at zero joint acceleration: d/dt (J qvel), qvel fixed.
-        (vel, omega), (acc, alpha) = jax.jvp(
+        (_, omega), (acc, alpha) = jax.jvp(
             lambda q: tuple(jnp.einsum("bij,j->bi", j, qvel) for j in self._jacobians(q)[1:]),
             (qpos,), (qvel,))
         inertia = jnp.einsum("bij,bjk,blk->bil", rots, self.inertia, rots)  # world frame
@@ -243,7 +236,6 @@ class ChainPhysics:
                + self.act_bias[:, 2] * speed)
         act = jnp.clip(act, self.force_range[:, 0], self.force_range[:, 1])
         actuation = jnp.zeros_like(qvel).at[self.act_dof].add(self.act_gear * act)
-        del vel
         return cholesky_solve(m_matrix, actuation + passive - bias)
 
     def step(self, qpos: jax.Array, qvel: jax.Array,
