@@ -182,3 +182,27 @@ class IKPolicy:
             assert q is not None, f"no in-range IK solution for target {current['target'][i]}"
             self.action[i] = absolute_action(self.cfg, q)
         return self.action.copy()
+
+
+def servo_reference(cfg: EnvConfig, model: mujoco.MjModel, home: np.ndarray,
+                    num_steps: int = 100, seed: int = 1):
+    """(start pose, servo targets (num_steps, 6), C MuJoCo's [qpos, qvel] after each control
+    step): targets that move like the env's (rate-limited, held directions) with two
+    one-step jumps that saturate the actuators, stepped by ``mj_step`` in float64. The
+    targets are rounded to float32 so that a float32 simulator sees the same ones."""
+    rng = np.random.default_rng(seed)
+    q0 = home + rng.uniform(-0.3, 0.3, 6)
+    max_step = cfg.max_joint_speed * cfg.control_dt
+    directions = np.repeat(rng.choice([-1.0, 0.0, 1.0], (num_steps // 25, 6)), 25, axis=0)
+    ctrl = q0 + np.cumsum(directions * max_step, axis=0)
+    ctrl[[30, 60]] += rng.uniform(-0.5, 0.5, (2, 6))  # one-step jumps
+    ctrl = ctrl.astype(np.float32).astype(np.float64)
+    data = mujoco.MjData(model)
+    data.qpos[:] = q0
+    reference = []
+    for c in ctrl:
+        data.ctrl[:] = c
+        for _ in range(cfg.physics_substeps):
+            mujoco.mj_step(model, data)
+        reference.append(np.concatenate([data.qpos, data.qvel]))
+    return q0, ctrl, np.array(reference)

@@ -9,6 +9,7 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 import pytest
+from support import servo_reference
 
 from mjx_ur5.env import EnvConfig, load_model
 from mjx_ur5.env.chain import ChainPhysics, cholesky_solve, unsupported
@@ -72,24 +73,7 @@ def test_trajectory_matches_c_mujoco():
     same protocol and tolerances as MJX's own test against C MuJoCo (test_scene.py)."""
     cfg = EnvConfig()
     model = load_model(cfg)
-    rng = np.random.default_rng(1)
-    q0 = HOME + rng.uniform(-0.3, 0.3, 6)
-    num_steps, max_step = 100, cfg.max_joint_speed * cfg.control_dt
-    directions = np.repeat(rng.choice([-1.0, 0.0, 1.0], (num_steps // 25, 6)), 25, axis=0)
-    ctrl = q0 + np.cumsum(directions * max_step, axis=0)
-    ctrl[[30, 60]] += rng.uniform(-0.5, 0.5, (2, 6))
-    ctrl = ctrl.astype(np.float32).astype(np.float64)
-
-    data = mujoco.MjData(model)
-    data.qpos[:] = q0
-    reference = []
-    for c in ctrl:
-        data.ctrl[:] = c
-        for _ in range(cfg.physics_substeps):
-            mujoco.mj_step(model, data)
-        reference.append(np.concatenate([data.qpos, data.qvel]))
-    reference = np.array(reference)
-
+    q0, ctrl, reference = servo_reference(cfg, model, HOME)
     chain = ChainPhysics.from_model(model)
 
     def control_step(x, c):

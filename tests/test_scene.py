@@ -8,6 +8,7 @@ import mujoco
 import numpy as np
 import pytest
 from mujoco import mjx
+from support import servo_reference
 
 from mjx_ur5 import kinematics
 from mjx_ur5.env import EnvConfig, load_model
@@ -140,23 +141,7 @@ def test_mjx_step_matches_c_mujoco():
     directions) and a few jumps that saturate the actuators."""
     cfg = EnvConfig()
     model = load_model(cfg)
-    rng = np.random.default_rng(1)
-    q0 = HOME + rng.uniform(-0.3, 0.3, 6)
-    num_steps, max_step = 100, cfg.max_joint_speed * cfg.control_dt
-    directions = np.repeat(rng.choice([-1.0, 0.0, 1.0], (num_steps // 25, 6)), 25, axis=0)
-    ctrl = q0 + np.cumsum(directions * max_step, axis=0)
-    ctrl[[30, 60]] += rng.uniform(-0.5, 0.5, (2, 6))  # one-step jumps
-    ctrl = ctrl.astype(np.float32).astype(np.float64)  # both sides see the same targets
-
-    data = mujoco.MjData(model)
-    data.qpos[:] = q0
-    reference = []
-    for c in ctrl:
-        data.ctrl[:] = c
-        for _ in range(cfg.physics_substeps):
-            mujoco.mj_step(model, data)
-        reference.append(np.concatenate([data.qpos, data.qvel]))
-    reference = np.array(reference)
+    q0, ctrl, reference = servo_reference(cfg, model, HOME)
 
     mjx_model = mjx.put_model(model)
 
