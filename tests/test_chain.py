@@ -146,3 +146,14 @@ def test_env_on_the_chain_matches_the_env_on_mjx(scene):
     np.testing.assert_allclose(obs_c, obs_m, rtol=0, atol=1e-4)
     np.testing.assert_allclose(rew_c, rew_m, rtol=0, atol=1e-3)
     np.testing.assert_array_equal(done_c, done_m)
+
+
+@pytest.mark.parametrize("scene", ["reach.xml", "pillar.xml", "shelf.xml", "window.xml",
+                                   "clutter.xml"])
+def test_every_scene_is_in_the_chains_case(scene):
+    """The GPU preset steps the chain on every shipped scene: each one's env model is a
+    chain of the arm's six hinges (obstacles and the target are bodies without joints)."""
+    model = load_model(EnvConfig(scene=scene))
+    assert unsupported(model) == ""
+    chain = ChainPhysics.from_model(model)
+    assert sorted(d for d in chain.joint_dof if d >= 0) == list(range(6))
