@@ -255,6 +255,25 @@ def test_train_then_eval_end_to_end(trained_run, env, episodes, ik_eval, tmp_pat
     assert "success " in stdout and "joint jerk RMS" in stdout
 
 
+def test_eval_on_the_other_physics_gives_the_same_episodes(trained_run, tmp_path):
+    """--physics chain judges the MJX-trained checkpoint on the serial-chain step of the same
+    model: the same successes, and each episode's final distance within a millimetre."""
+    reports = {}
+    for physics in ("mjx", "chain"):
+        out = tmp_path / f"{physics}.json"
+        assert eval_main.main(["--checkpoint", str(trained_run), "--num-targets",
+                               str(NUM_TARGETS), "--seed", str(SEED), "--json", str(out),
+                               "--physics", physics], log=lambda _: None) == 0
+        reports[physics] = json.loads(out.read_text())
+    mjx_rows, chain_rows = reports["mjx"]["rows"], reports["chain"]["rows"]
+    assert reports["mjx"]["physics"] == "mjx" and reports["chain"]["physics"] == "chain"
+    assert [r["success"] for r in chain_rows] == [r["success"] for r in mjx_rows]
+    np.testing.assert_allclose([r["final_distance"] for r in chain_rows],
+                               [r["final_distance"] for r in mjx_rows], atol=1e-3)
+    # The arm moved: the episodes end away from where they started.
+    assert max(r["ee_path_length"] for r in mjx_rows) > 0.05
+
+
 # --- errors: one line on stderr, status 2, no traceback -------------------------------------
 def _fails(capsys, argv, match):
     with pytest.raises(SystemExit) as exit_info:

@@ -2,12 +2,13 @@
 
     python eval.py --checkpoint RUN_DIR_OR_STEP_DIR [--num-targets 1000] [--seed 0]
         [--trials 10 20 40] [--json PATH] [--render DIR] [--compare OMPL_JSON ...]
-        [--extra-eval OTHER_EVAL_JSON ...] [--shield MARGIN]
+        [--extra-eval OTHER_EVAL_JSON ...] [--shield MARGIN] [--physics mjx|chain]
 
 The environment is the one the checkpoint was trained in, rebuilt from its saved
-configuration; no flag changes it (``--shield`` puts a safety layer between the policy and
-the servos, ``env.shield``, and leaves the env itself as it was). Bad input exits with
-status 2 and one line on stderr.
+configuration; no flag changes the task (``--shield`` puts a safety layer between the policy
+and the servos, ``env.shield``, and leaves the env itself as it was; ``--physics`` swaps only
+the code that steps the same MuJoCo model, ``EnvConfig.physics``, so that a policy trained
+on one can be judged on the other). Bad input exits with status 2 and one line on stderr.
 """
 
 from __future__ import annotations
@@ -26,6 +27,7 @@ from mjx_ur5._xla import (
     quiet_library_logs,
 )
 from mjx_ur5.checkpoints import CheckpointError
+from mjx_ur5.env.config import PHYSICS
 from mjx_ur5.env.reach import make_env
 from mjx_ur5.evaluation import render as rendering
 from mjx_ur5.evaluation.evaluate import checkpoint_actor, evaluate
@@ -80,6 +82,10 @@ def build_parser() -> argparse.ArgumentParser:
                         "lets a servo step through only if its motion keeps MARGIN m of "
                         "clearance (env/shield.py); it replaces the margin of a policy trained "
                         "behind the shield, and 0 runs without one")
+    p.add_argument("--physics", choices=PHYSICS, default=None,
+                   help="step the checkpoint's env with this physics code instead of its own "
+                        "(EnvConfig.physics: the same model through mjx.step or the "
+                        "serial-chain step)")
     add_compile_cache_flag(p)
     add_verbose_flag(p)
     return p
@@ -117,6 +123,9 @@ def _run(args: argparse.Namespace, log: Callable[[str], None]) -> int:
     trials = _check_flags(args)
     policy = load_policy(args.checkpoint, log)
     env_cfg = policy.config.env
+    if args.physics is not None and args.physics != env_cfg.physics:
+        log(f"stepping the {env_cfg.physics} physics' checkpoint on the {args.physics} physics")
+        env_cfg = env_cfg.replace(physics=args.physics)
     log(f"restored the {policy.algo.upper()} policy of {policy.path}")
     others = []
     for kind, flag, paths in ((OMPL_KIND, "--compare", args.compare),
@@ -149,6 +158,7 @@ def _run(args: argparse.Namespace, log: Callable[[str], None]) -> int:
                 "step": policy.step},
         config=policy.config.to_json(), backend=jax.default_backend())
     report["shield_margin"] = margin or None
+    report["physics"] = env_cfg.physics
     if args.json is not None:
         args.json.write_text(dumps_report(report))
     log("")
