@@ -101,6 +101,9 @@ def test_cholesky_solve():
     (lambda m: setattr(m.opt, "disableflags", 0), "mjDSBL_CONTACT"),
     (lambda m: setattr(m.opt, "integrator", mujoco.mjtIntegrator.mjINT_RK4), "Euler"),
     (lambda m: m.actuator_dyntype.__setitem__(0, mujoco.mjtDyn.mjDYN_FILTER), "actuators"),
+    (lambda m: setattr(m.opt, "viscosity", 0.1), "fluid"),
+    (lambda m: setattr(m.opt, "disableflags", m.opt.disableflags
+                       | mujoco.mjtDisableBit.mjDSBL_DAMPER), "mjDSBL_DAMPER"),
 ])
 def test_models_outside_the_case_are_refused(edit, reason):
     model = load_model(EnvConfig())

@@ -73,7 +73,8 @@ def cholesky_solve(a: jax.Array, b: jax.Array) -> jax.Array:
 class ChainPhysics:
     """MuJoCo's step for a model whose degrees of freedom are hinges in one serial chain.
 
-    Build it with ``from_model``; ``step(qpos, qvel, ctrl)`` advances one physics timestep.
+    Build it with ``from_model``; ``step(qpos, qvel, ctrl)`` advances one physics timestep
+    (applied forces, ``qfrc_applied`` and ``xfrc_applied``, are not read: the env sets none).
     The arrays are NumPy constants read from the model (they become constants of the
     compiled program, as ``mjx.Model``'s static fields do).
     """
@@ -252,8 +253,13 @@ def unsupported(m: mujoco.MjModel) -> str:
     for flag in needed:
         if not m.opt.disableflags & flag:
             return f"it needs {flag.name} set (contacts, constraints and implicit damping off)"
+    for flag in (flags.mjDSBL_SPRING, flags.mjDSBL_DAMPER, flags.mjDSBL_ACTUATION):
+        if m.opt.disableflags & flag:
+            return f"{flag.name} is not modelled"
     if m.opt.integrator != mujoco.mjtIntegrator.mjINT_EULER:
         return "it integrates with Euler only"
+    if m.opt.density > 0 or m.opt.viscosity > 0 or m.ntendon:
+        return "fluid forces and tendons are not modelled"
     if m.nq != m.nv or np.any(m.jnt_type != mujoco.mjtJoint.mjJNT_HINGE):
         return "every joint must be a hinge"
     for b in range(1, m.nbody):
