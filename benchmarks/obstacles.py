@@ -63,6 +63,7 @@ from mjx_ur5.baselines.via import MARGIN as VIA_MARGIN  # noqa: E402
 from mjx_ur5.baselines.via import NAME as VIA  # noqa: E402
 from mjx_ur5.baselines.via import ViaPlanner, via_actor  # noqa: E402
 from mjx_ur5.env import AutoResetVmap, default_reset_slots, make_env  # noqa: E402
+from mjx_ur5.env.config import PHYSICS  # noqa: E402
 from mjx_ur5.env.shield import Shield  # noqa: E402
 from mjx_ur5.env.targets import valid_target_set_keys  # noqa: E402
 from mjx_ur5.evaluation.evaluate import checkpoint_actor, evaluate  # noqa: E402
@@ -282,7 +283,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--workers", type=int, default=0, help="OMPL processes (0: one per core)")
     p.add_argument("--sps-envs", type=int, default=256,
                    help="envs of the env steps/s comparison (0 skips it)")
-    p.add_argument("--sps-physics", choices=("mjx", "chain"), default="mjx",
+    p.add_argument("--sps-physics", choices=PHYSICS, default="mjx",
                    help="the physics code (EnvConfig.physics) of the env-rate comparison")
     p.add_argument("--rates-only", action="store_true",
                    help="measure only the env steps/s comparison (--sps-envs), no rows")

@@ -251,7 +251,9 @@ def _shared_flags(p: argparse.ArgumentParser) -> None:
                         "(default: our GPU preset's 4 samples per transition)")
     p.add_argument("--sac-replay", type=int, default=1_000_000,
                    help="SAC's replay capacity (default: our buffer size)")
-    p.add_argument("--brax-physics", choices=("mjx", "chain"), default=None,
+    from mjx_ur5.env.config import PHYSICS
+
+    p.add_argument("--brax-physics", choices=PHYSICS, default=None,
                    help="the env's physics code for Brax's trainers (EnvConfig.physics; "
                         "default: that of train.py's preset on this backend)")
 

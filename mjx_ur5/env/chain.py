@@ -200,9 +200,8 @@ class ChainPhysics:
     def _jacobians(self, qpos: jax.Array):
         """(rotations (B,3,3), Jv (B,3,nv) of each COM, Jw (B,3,nv))."""
         rots, coms, axes, anchors = self._frames(qpos)
-        nv = self.armature.shape[0]
         # Column k: the axis and anchor of the hinge of dof k.
-        dof_body = np.zeros(nv, int)
+        dof_body = np.zeros(self.armature.shape[0], int)
         for i, dof in enumerate(self.joint_dof):
             if dof >= 0:
                 dof_body[dof] = i
@@ -215,11 +214,11 @@ class ChainPhysics:
 
     def forward(self, qpos: jax.Array, qvel: jax.Array, ctrl: jax.Array) -> jax.Array:
         """qacc (nv,) at (qpos, qvel) under ``ctrl`` (nu,)."""
-        rots, jv, jw = self._jacobians(qpos)
-        # COM and angular accelerations at zero joint acceleration: d/dt (J qvel), qvel fixed.
-        (_, omega), (acc, alpha) = jax.jvp(
-            lambda q: tuple(jnp.einsum("bij,j->bi", j, qvel) for j in self._jacobians(q)[1:]),
-            (qpos,), (qvel,))
+        # The Jacobians and their rates along qvel in one pass; the COM and angular
+        # accelerations at zero joint acceleration are (dJ/dt) qvel.
+        (rots, jv, jw), (_, djv, djw) = jax.jvp(self._jacobians, (qpos,), (qvel,))
+        omega = jnp.einsum("bij,j->bi", jw, qvel)
+        acc, alpha = (jnp.einsum("bij,j->bi", d, qvel) for d in (djv, djw))
         inertia = jnp.einsum("bij,bjk,blk->bil", rots, self.inertia, rots)  # world frame
         mass = jnp.asarray(self.mass)
         m_matrix = (jnp.einsum("b,bik,bil->kl", mass, jv, jv)
