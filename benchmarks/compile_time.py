@@ -24,7 +24,9 @@ sets are compared side by side in one run:
                        updates lowered and compiled as programs of their own, to show
                        which part its compile time is
   physics_part_* / kinematics_part_*   with ``--parts``: MJX's share of the env steps,
-                       their physics substeps alone and one batched ``mjx.kinematics``
+                       their physics substeps alone and one batched ``mjx.kinematics``;
+                       ``--parts-first`` compiles them before the iteration instead of after,
+                       as a process compiles some things once and the first program pays
 then ``--iterations`` calls are timed for env steps/s and updates/s (a flag set that compiles
 faster but runs slower shows up here), and one evaluation call (``eval_s``).
 Each phase is ``train.py``'s own (``loop.plan_train_state``, then the iteration and the
@@ -65,7 +67,8 @@ from benchmarks.provenance import TRAINING_PACKAGES, device_info, versions  # no
 DEFAULT = "default"
 
 
-def worker(out: Path, train_flags: list[str], iterations: int, parts: bool = False) -> None:
+def worker(out: Path, train_flags: list[str], iterations: int, parts: bool = False,
+           parts_first: bool = False) -> None:
     """Measure every phase in this process and write one result to ``out``."""
     t0 = time.perf_counter()
     import jax
@@ -95,6 +98,8 @@ def worker(out: Path, train_flags: list[str], iterations: int, parts: bool = Fal
     env = timed("env_s", lambda: make_env(cfg.env))
     state_shape, build = timed("init_lower_s", lambda: plan_train_state(env, cfg))
     state = timed("init_s", build)
+    if parts and parts_first:
+        compile_parts(env, cfg, state_shape, timed)
     lowered = timed("iteration_lower_s", lambda: make_iteration(env, cfg).lower(state_shape))
     iteration = timed("iteration_compile_s", lowered.compile)
     if cfg.train.eval_inline:  # the iteration evaluates; the program beside it restarts that
@@ -105,10 +110,8 @@ def worker(out: Path, train_flags: list[str], iterations: int, parts: bool = Fal
         eval_lowered = timed("eval_lower_s", lambda: evaluate.lower(state_shape.policy,
                                                                     state_shape.normalizer))
     evaluate = timed("eval_compile_s", eval_lowered.compile)
-    if parts:
-        for name, (program, args) in iteration_parts(env, cfg, state_shape).items():
-            part = timed(f"{name}_lower_s", lambda p=program, a=args: p.lower(*a))
-            timed(f"{name}_compile_s", part.compile)
+    if parts and not parts_first:
+        compile_parts(env, cfg, state_shape, timed)
     state, _ = timed("first_iteration_s", lambda: iteration(state))
     t = time.perf_counter()
     for _ in range(iterations):
@@ -128,7 +131,15 @@ def worker(out: Path, train_flags: list[str], iterations: int, parts: bool = Fal
         steps_per_iteration=tc.steps_per_iteration,
         updates_per_iteration=tc.updates_per_iteration, algo=cfg.learner.algo,
         hidden=list(cfg.learner.actor_hidden), num_eval_targets=tc.num_eval_targets)
+    r["parts_first"] = parts and parts_first
     out.write_text(json.dumps(r))
+
+
+def compile_parts(env, cfg, state_shape, timed) -> None:
+    """Lower and compile each of ``iteration_parts`` under ``timed``'s names."""
+    for name, (program, args) in iteration_parts(env, cfg, state_shape).items():
+        part = timed(f"{name}_lower_s", lambda p=program, a=args: p.lower(*a))
+        timed(f"{name}_compile_s", part.compile)
 
 
 def iteration_parts(env, cfg, state_shape) -> dict:
@@ -194,7 +205,7 @@ def startup_seconds(r: dict) -> float:
 
 
 def run_set(flags: str, train_flags: list[str], iterations: int, timeout: float,
-            parts: bool = False) -> dict:
+            parts: bool = False, parts_first: bool = False) -> dict:
     """One flag set in a fresh process: its result, or what went wrong."""
     env = dict(os.environ)
     env.pop("XLA_FLAGS", None)
@@ -203,7 +214,8 @@ def run_set(flags: str, train_flags: list[str], iterations: int, timeout: float,
     with tempfile.TemporaryDirectory() as tmp:
         out = Path(tmp) / "result.json"
         cmd = [sys.executable, __file__, "--worker", str(out), "--iterations", str(iterations),
-               *(["--parts"] if parts else []), "--", *train_flags]
+               *(["--parts"] if parts else []), *(["--parts-first"] if parts_first else []),
+               "--", *train_flags]
         try:
             proc = subprocess.run(cmd, env=env, timeout=timeout, capture_output=True, text=True)
         except subprocess.TimeoutExpired:
@@ -230,6 +242,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="also lower and compile parts of the iteration as programs of "
                         "their own: its env steps (with and without resets), its gradient "
                         "updates, MJX's physics substeps and one batched mjx.kinematics")
+    p.add_argument("--parts-first", action="store_true",
+                   help="with --parts: compile the parts before the iteration and the "
+                        "evaluator instead of after them, so that the parts, not the "
+                        "iteration, pay for whatever a process compiles only once")
     p.add_argument("--worker", type=Path, help=argparse.SUPPRESS)
     return p
 
@@ -241,14 +257,17 @@ def main() -> None:
     p = build_parser()
     args = p.parse_args(argv)
     if args.worker:
-        worker(args.worker, train_flags, args.iterations, args.parts)
+        worker(args.worker, train_flags, args.iterations, args.parts, args.parts_first)
         return
     if not args.json:
         p.error("--json PATH is required")
+    if args.parts_first and not args.parts:
+        p.error("--parts-first orders the parts' compiles: give --parts too")
 
     results = []
     for flags in args.xla_flags or [DEFAULT]:
-        r = run_set(flags, train_flags, args.iterations, args.timeout, args.parts)
+        r = run_set(flags, train_flags, args.iterations, args.timeout, args.parts,
+                    args.parts_first)
         results.append(r)
         if "error" in r:
             print(f"XLA_FLAGS={flags!r}: {r['error']}", flush=True)

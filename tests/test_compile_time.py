@@ -6,6 +6,7 @@ from __future__ import annotations
 import jax
 import mujoco
 import numpy as np
+import pytest
 
 from benchmarks import compile_time, report
 from mjx_ur5.cli import build_parser, config_from_args
@@ -37,6 +38,14 @@ def test_flag_sets_that_start_with_dashes_are_parsed_as_values():
     assert args.xla_flags == ["default",
                               "--xla_gpu_autotune_level=0 --xla_gpu_enable_command_buffer="]
     assert compile_time.build_parser().parse_args(["--json", "x"]).xla_flags is None
+
+
+def test_parts_first_without_parts_is_refused(monkeypatch, capsys):
+    monkeypatch.setattr("sys.argv", ["compile_time.py", "--json", "x.json", "--parts-first"])
+    with pytest.raises(SystemExit) as stop:
+        compile_time.main()
+    assert stop.value.code == 2
+    assert "give --parts too" in capsys.readouterr().err
 
 
 def test_parts_are_the_iterations_env_steps_and_updates():
