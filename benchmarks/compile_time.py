@@ -42,7 +42,7 @@ train.py's flags after ``--`` (default: the backend's preset). Never uses a comp
 JSON (schema_version 1): {"benchmark": "compile_time", "device", "versions", "settings",
 "results": [{"xla_flags", "backend_s", "env_s", "init_lower_s", "init_s", "iteration_lower_s",
 "iteration_compile_s", "eval_lower_s", "eval_compile_s", "first_iteration_s", "startup_s",
-"iteration_ms", "env_steps_per_s", "updates_per_s", "eval_s"[, "env_part_lower_s",
+"iteration_ms", "env_steps_per_s", "updates_per_s", "eval_s", "physics"[, "env_part_lower_s",
 "env_part_compile_s", "step_part_lower_s", "step_part_compile_s", "update_part_lower_s",
 "update_part_compile_s", "physics_part_lower_s", "physics_part_compile_s",
 "kinematics_part_lower_s", "kinematics_part_compile_s"]} | {"xla_flags", "error"}]}
@@ -130,7 +130,8 @@ def worker(out: Path, train_flags: list[str], iterations: int, parts: bool = Fal
         num_envs=tc.num_envs, batch_size=tc.batch_size,
         steps_per_iteration=tc.steps_per_iteration,
         updates_per_iteration=tc.updates_per_iteration, algo=cfg.learner.algo,
-        hidden=list(cfg.learner.actor_hidden), num_eval_targets=tc.num_eval_targets)
+        hidden=list(cfg.learner.actor_hidden), num_eval_targets=tc.num_eval_targets,
+        physics=cfg.env.physics)
     r["parts_first"] = parts and parts_first
     out.write_text(json.dumps(r))
 

@@ -425,14 +425,19 @@ def render_compile_time(document: dict[str, Any]) -> str:
     split = [r for r in document["results"] if "env_part_compile_s" in r]
     parts = []
     if split:
+        first_order = any(r.get("parts_first") for r in split)
+        order = "; the parts compiled before the iteration (`--parts-first`)" \
+            if first_order else ""
         parts = [
             "The iteration's parts compiled as programs of their own (`--parts`): its env "
             "steps with their automatic resets, the same without them, and its gradient "
-            "updates; within the env steps, MJX's physics substeps alone and one batched "
-            "`mjx.kinematics` (files from before these two were measured show '-').\n",
+            "updates; within the env steps, their physics substeps alone (the env's "
+            "`physics_step`: `mjx.step`, or the chain step) and one batched "
+            "`mjx.kinematics` (files from before these two were measured show '-')"
+            f"{order}.\n",
             markdown_table(["XLA_FLAGS", "iteration compile s", "env steps compile s",
-                            "without resets s", "updates compile s", "MJX physics s",
-                            "MJX kinematics s"],
+                            "without resets s", "updates compile s", "physics s",
+                            "mjx.kinematics s"],
                            [[f"`{r['xla_flags']}`" if r.get("xla_flags") else "(none)",
                              *(f"{r[k]:.1f}" if k in r else "-"
                                for k in ("iteration_compile_s", "env_part_compile_s",
@@ -445,6 +450,8 @@ def render_compile_time(document: dict[str, Any]) -> str:
              f"{first['batch_size']:,}, {first['steps_per_iteration']} env steps and "
              f"{first['updates_per_iteration']} updates per iteration, "
              f"{first['num_eval_targets']:,} held-out targets" if first else "")
+    if first.get("physics"):
+        shape += f", {first['physics']} physics"
     flags = document.get("settings", {}).get("train_flags")
     if flags:
         shape += f"; train.py flags `{' '.join(flags)}`"
@@ -498,6 +505,35 @@ def render_race(document: dict[str, Any]) -> str:
     ])
 
 
+def render_startup(document: dict[str, Any]) -> str:
+    """Tables of ``benchmarks/startup.py``: every run in order, then each tree's medians."""
+    trees = {t["name"]: t for t in document["trees"]}
+
+    def tree(name):
+        t = trees.get(name, {})
+        commit = t.get("commit") or "no git checkout"
+        return f"{name} ({commit}{', modified' if t.get('modified') else ''})"
+
+    runs = [[r["round"], tree(r["tree"]), seconds(r.get("process_wall_s")),
+             seconds(r.get("compile_s")), seconds(r.get("first_eval_wall_s")),
+             r["error"] if r.get("error") else "-"] for r in document["runs"]]
+    medians = [[tree(m["tree"]), m["runs"], seconds(m["median_process_wall_s"]),
+                seconds(m["median_compile_s"]), seconds(m["median_first_eval_wall_s"])]
+               for m in document["summary"]]
+    flags = " ".join(document["settings"]["train_flags"])
+    return "\n".join([
+        run_line(document) + "\n",
+        f"`train.py {flags}`, a fresh process per run with the compilation cache off, the "
+        f"trees taking turns; process = start to exit, compile = train.py's own count, first "
+        f"evaluation = the run's wall-clock at its first held-out evaluation.\n",
+        markdown_table(["round", "tree", "process s", "compile s", "first evaluation s",
+                        "error"], runs, align="rlrrrl"),
+        "",
+        markdown_table(["tree", "runs", "median process s", "median compile s",
+                        "median first evaluation s"], medians, align="lrrrr"),
+    ])
+
+
 RENDERERS: dict[str, Callable[[dict[str, Any]], str]] = {
     "env_sps": render_env_sps,
     "env_overhead": render_env_overhead,
@@ -507,6 +543,7 @@ RENDERERS: dict[str, Callable[[dict[str, Any]], str]] = {
     "peers": render_peers,
     "ompl_sweep": render_ompl_sweep,
     "race": render_race,
+    "startup": render_startup,
 }
 
 
