@@ -3,6 +3,7 @@
     python benchmarks/race.py --out DIR [--trainers ddpg td3 ppo sac] [--seeds 0 1] \
         [--budget 120] [--variant NAME -- train.py flags ...]
     python benchmarks/race.py --replot DIR/race_....json     # its plot again, from the JSON
+    python benchmarks/race.py --merge OUT.json RACE.json ...  # one race of several calls
 
 Every trainer runs in a fresh Python process of its own (``--worker``), with JAX's persistent
 compilation cache off, and is timed from just before that process is started (imports,
@@ -30,7 +31,15 @@ Output: ``DIR/race_<device>_<date>.json`` and ``DIR/race_<device>_<date>.png``:
 the training programs; Brax: null, not separable), "startup_s" (process start to the first
 training step: imports, set-up, compilation), "env_steps_per_s" (between the first and last
 evaluation, evaluations included), "final_success_rate", "final_arrival_rate", "stopped",
-"curve": [[s, env_steps, rate, arrival_rate], ...]}]}; ``rate`` follows the criterion.
+"curve": [[s, env_steps, rate, arrival_rate], ...]}], "summary": [...]}; ``rate`` follows
+the criterion. ``summary`` has one row per trainer name over its seeds (``race_summary``):
+{"name", "kind", "seeds", "reached": {"0.9": n, ...}, "median_s": {"0.9": s | null, ...}},
+and for ours "vs_best_brax": {"0.9": ratio | null, ...}, the best Brax trainer's median over
+ours (above 1: ours sooner). A trainer that did not reach a threshold counts as slower than
+every one that did, so a median is null once half the seeds or more missed it.
+
+``--merge`` joins race files of one card, day and protocol (calls split by seed, say) into
+one, with the summary over all their trainers; it refuses files that differ in any of them.
 """
 
 from __future__ import annotations
@@ -54,6 +63,91 @@ OURS = ("ddpg", "td3")
 BRAX = ("ppo", "sac")
 RATE_KEYS = {"pose": "pose_success_rate", "arrival": "success_rate"}
 T0_ENV = "MJX_UR5_RACE_T0"  # time.time() just before the worker process was started
+
+
+# --- the summary over seeds -------------------------------------------------------------------
+def _median_or_none(values: list[float | None]) -> float | None:
+    """The median of ``values`` with None (not reached) above every number; None when the
+    median falls on a miss."""
+    ranked = sorted(values, key=lambda v: (v is None, v if v is not None else 0.0))
+    n = len(ranked)
+    if n == 0:
+        return None
+    middle = ranked[(n - 1) // 2: n // 2 + 1]
+    if any(v is None for v in middle):
+        return None
+    return sum(middle) / len(middle)
+
+
+def race_summary(trainers: list[dict]) -> list[dict]:
+    """One row per trainer name, in order of first appearance: its seeds, how many reached
+    each threshold and the median seconds; ours also against the best Brax median."""
+    names = list(dict.fromkeys(r["name"] for r in trainers))
+    keys = [str(t) for t in THRESHOLDS]
+    rows = []
+    for name in names:
+        runs = [r for r in trainers if r["name"] == name]
+        times = {k: [(r.get("seconds_to") or {}).get(k) for r in runs] for k in keys}
+        rows.append({"name": name, "kind": runs[0]["kind"], "seeds": [r["seed"] for r in runs],
+                     "reached": {k: sum(v is not None for v in times[k]) for k in keys},
+                     "median_s": {k: _median_or_none(times[k]) for k in keys}})
+    for row in rows:
+        if row["kind"] != "ours":
+            continue
+        row["vs_best_brax"] = {}
+        for k in keys:
+            brax = [b["median_s"][k] for b in rows
+                    if b["kind"] == "brax" and b["median_s"][k] is not None]
+            ours = row["median_s"][k]
+            row["vs_best_brax"][k] = min(brax) / ours if brax and ours else None
+    return rows
+
+
+PROTOCOL = ("benchmark", "device", "date", "eval_targets", "eval_seed", "criterion",
+            "budget_s")
+
+
+def merge(paths: list[Path]) -> dict:
+    """One race document of the trainers of ``paths`` (the same card, day and protocol), with
+    its summary; ValueError naming the first field in which two files differ."""
+    documents = [json.loads(p.read_text()) for p in paths]
+    first = documents[0]
+    for path, doc in zip(paths[1:], documents[1:]):
+        for key in PROTOCOL:
+            if doc.get(key) != first.get(key):
+                raise ValueError(f"{path} has {key} {doc.get(key)!r}, {paths[0]} "
+                                 f"{first.get(key)!r}: merge races of one protocol only")
+    merged = {key: first.get(key) for key in PROTOCOL}
+    merged["versions"] = first.get("versions")
+    merged["merged_from"] = [p.name for p in paths]
+    merged["trainers"] = [r for doc in documents for r in doc["trainers"]]
+    merged["summary"] = race_summary(merged["trainers"])
+    return merged
+
+
+def merge_main(argv: list[str]) -> int:
+    """``--merge OUT.json RACE.json ...``: write the merged race and its plot."""
+    if len(argv) < 3:
+        print("race.py --merge OUT.json RACE.json [RACE.json ...]: name the output and at "
+              "least two race files", file=sys.stderr)
+        return 2
+    out, paths = Path(argv[0]), [Path(a) for a in argv[1:]]
+    missing = [str(p) for p in paths if not p.is_file()]
+    if missing:
+        print(f"race.py --merge: no such file: {', '.join(missing)}", file=sys.stderr)
+        return 2
+    try:
+        document = merge(paths)
+    except (ValueError, KeyError, json.JSONDecodeError) as err:
+        print(f"race.py --merge: {err}", file=sys.stderr)
+        return 2
+    out.write_text(json.dumps(document, indent=1))
+    try:
+        plot(document, out.with_suffix(".png"))
+    except ImportError as err:
+        print(f"[race] no plot ({err})")
+    print(f"[race] wrote {out}")
+    return 0
 
 
 # --- the parent: one fresh process per trainer ------------------------------------------------
@@ -188,6 +282,7 @@ def parent(argv: list[str]) -> None:
             document["device"] = result["device"]
             stem = args.name or f"race_{result['device'].replace(' ', '_')}_{date}"
             path = args.out / f"{stem}.json"
+        document["summary"] = race_summary(document["trainers"])
         if path is not None:  # after each trainer: a run cut short keeps its rows
             path.write_text(json.dumps(document, indent=1))
         print("[race] " + summary_line(result), flush=True)
@@ -392,6 +487,8 @@ def _split_dashdash(argv: list[str]) -> tuple[list[str], list[str]]:
 if __name__ == "__main__":
     if "--worker" in sys.argv[1:]:
         worker(sys.argv[1:])
+    elif sys.argv[1:2] == ["--merge"]:
+        raise SystemExit(merge_main(sys.argv[2:]))
     elif sys.argv[1:2] == ["--replot"] and len(sys.argv) == 3:
         race_json = Path(sys.argv[2])
         plot(json.loads(race_json.read_text()), race_json.with_suffix(".png"))

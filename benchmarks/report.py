@@ -493,6 +493,25 @@ def render_race(document: dict[str, Any]) -> str:
              f"a budget of {document['budget_s']:g} s per trainer",
              "every time counts from the trainer's process start (imports, compilation and "
              "evaluations included)"]
+    summary = []
+    if document.get("summary"):
+        def cell(row, key):
+            n, median = row["reached"][key], row["median_s"][key]
+            text = f"{n}/{len(row['seeds'])}" + ("" if median is None else f", {median:.1f} s")
+            ratio = (row.get("vs_best_brax") or {}).get(key)
+            return text + ("" if ratio is None else f" ({ratio:.2f}x)")
+
+        summary = [
+            "\nOver seeds: how many reached each threshold, the median seconds (a miss counts "
+            "as slower than any time; no median once half the seeds or more missed), and for "
+            "ours the best Brax trainer's median over ours (above 1: ours sooner).\n",
+            markdown_table(["trainer", "seeds",
+                            *(f"{100 * float(k):g}%: reached, median (vs Brax)" for k in keys)],
+                           [[f"{r['name']} ({r['kind']})", " ".join(map(str, r["seeds"])),
+                             *(cell(r, k) for k in keys)] for r in document["summary"]],
+                           align="ll" + "r" * len(keys))]
+    merged = ([f"\nMerged from {', '.join(document['merged_from'])}."]
+              if document.get("merged_from") else [])
     return "\n".join([
         f"{document['device']}; " + ", ".join(f"{k} {v}" for k, v in versions.items()) +
         f"; {document['date']}\n",
@@ -501,6 +520,8 @@ def render_race(document: dict[str, Any]) -> str:
                         *threshold_header(keys), "env steps/s", "final success",
                         "stopped by"], rows,
                        align="l" + "r" * (len(keys) + 6)),
+        *summary,
+        *merged,
         *note(document),
     ])
 

@@ -97,3 +97,59 @@ def test_a_worker_killed_before_its_result_keeps_its_curve(tmp_path, monkeypatch
     monkeypatch.setattr(race.subprocess, "run", lambda cmd, env, timeout: (
         _ for _ in ()).throw(subprocess.TimeoutExpired(cmd, timeout)))
     assert "no result" in race.run_worker(entry, args, tmp_path)["error"]
+
+
+def _trainer(name, kind, seed, s90, s99):
+    return {"name": name, "kind": kind, "seed": seed,
+            "seconds_to": {"0.9": s90, "0.95": s90, "0.99": s99}}
+
+
+def test_the_summary_takes_medians_with_misses_slowest_and_ratios_to_the_best_brax():
+    trainers = [_trainer("td3", "ours", 0, 30.0, 60.0), _trainer("ppo", "brax", 0, 44.0, 50.0),
+                _trainer("sac", "brax", 0, 80.0, None),
+                _trainer("td3", "ours", 1, 32.0, None), _trainer("ppo", "brax", 1, 40.0, 42.0),
+                _trainer("sac", "brax", 1, 70.0, None),
+                _trainer("td3", "ours", 2, 34.0, 40.0), _trainer("ppo", "brax", 2, 40.0, 48.0),
+                _trainer("sac", "brax", 2, 90.0, 99.0)]
+    td3, ppo, sac = race.race_summary(trainers)
+    assert td3["seeds"] == [0, 1, 2] and td3["reached"] == {"0.9": 3, "0.95": 3, "0.99": 2}
+    # 99%: 40 and 60 reached, one miss above both: the median is 60.
+    assert td3["median_s"] == {"0.9": 32.0, "0.95": 32.0, "0.99": 60.0}
+    assert ppo["median_s"]["0.99"] == 48.0
+    assert sac["median_s"]["0.99"] is None          # two misses of three
+    # The best Brax median (PPO's) over ours.
+    assert td3["vs_best_brax"]["0.9"] == pytest.approx(40.0 / 32.0)
+    assert td3["vs_best_brax"]["0.99"] == pytest.approx(48.0 / 60.0)
+    assert "vs_best_brax" not in ppo
+    even = race.race_summary([_trainer("td3", "ours", s, 10.0 * s, 10.0 * s) for s in (1, 2)])
+    assert even[0]["median_s"]["0.9"] == 15.0
+
+
+def test_merge_joins_races_of_one_protocol_and_refuses_others(tmp_path):
+    base = {"benchmark": "race", "device": "NVIDIA H200", "date": "2026-12-22",
+            "eval_targets": 1000, "eval_seed": 1000, "criterion": "pose", "budget_s": 60.0,
+            "versions": {"jax": "0.11.2"}}
+    a, b, c = tmp_path / "a.json", tmp_path / "b.json", tmp_path / "c.json"
+    a.write_text(json.dumps({**base, "trainers": [_trainer("td3", "ours", 0, 30.0, 60.0)]}))
+    b.write_text(json.dumps({**base, "trainers": [_trainer("td3", "ours", 1, 32.0, 40.0)]}))
+    c.write_text(json.dumps({**base, "budget_s": 70.0, "trainers": []}))
+    merged = race.merge([a, b])
+    assert [r["seed"] for r in merged["trainers"]] == [0, 1]
+    assert merged["summary"][0]["median_s"]["0.99"] == 50.0
+    assert merged["merged_from"] == ["a.json", "b.json"]
+    with pytest.raises(ValueError, match="budget_s"):
+        race.merge([a, c])
+    assert race.merge_main([str(tmp_path / "out.json"), str(a)]) == 2   # one file only
+    assert race.merge_main([str(tmp_path / "out.json"), str(a), str(tmp_path / "no.json")]) == 2
+    assert race.merge_main([str(tmp_path / "out.json"), str(a), str(b)]) == 0
+    assert json.loads((tmp_path / "out.json").read_text())["summary"][0]["seeds"] == [0, 1]
+    from benchmarks import report
+
+    merged_out = tmp_path / "out.json"
+    doc = json.loads(merged_out.read_text())
+    for r in doc["trainers"]:
+        r.update(startup_s=20.0, compile_s=15.0, env_steps_per_s=1e6, final_success_rate=0.99)
+    merged_out.write_text(json.dumps(doc))
+    table = report.render(merged_out)
+    assert "| td3 (ours) | 0 1 | 2/2, 31.0 s | 2/2, 31.0 s | 2/2, 50.0 s |" in table
+    assert "Merged from a.json, b.json." in table
