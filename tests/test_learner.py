@@ -11,12 +11,15 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 import numpy as np
+import optax
 import pytest
 
 from mjx_ur5.learner.agent import (
     LearnerConfig,
     actor_loss,
+    actor_optimizer,
     critic_loss,
+    critic_optimizer,
     init_learner,
     policy_action,
     polyak,
@@ -286,6 +289,44 @@ def test_critic_warmup_holds_the_actor_while_the_targets_follow(algo, actor_upda
         state = new
     with pytest.raises(ValueError, match="critic_warmup"):
         LearnerConfig(critic_warmup=-1)
+
+
+def _adam_steps(opt, n: int) -> np.ndarray:
+    """The sizes of ``opt``'s first ``n`` steps on one parameter under a constant gradient,
+    where Adam's bias-corrected direction is 1 and each step is the learning rate itself."""
+    params, grad = jnp.zeros(()), jnp.ones(())
+    state, sizes = opt.init(params), []
+    for _ in range(n):
+        step, state = opt.update(grad, state, params)
+        sizes.append(-float(step))
+    return np.array(sizes)
+
+
+def test_learning_rates_decay_linearly_over_the_learner_updates():
+    cfg = LearnerConfig(algo="td3", policy_delay=2, critic_lr=1e-2, actor_lr=2e-2,
+                        lr_decay_updates=10, lr_final_fraction=0.1, **TINY)
+    t = np.arange(13)
+    np.testing.assert_allclose(_adam_steps(critic_optimizer(cfg), 13),
+                               1e-2 * (1 - 0.9 * np.minimum(t, 10) / 10), rtol=1e-4)
+    # The actor steps once in policy_delay updates: its decay spans 5 of its own steps.
+    np.testing.assert_allclose(_adam_steps(actor_optimizer(cfg), 7),
+                               2e-2 * (1 - 0.9 * np.minimum(t[:7], 5) / 5), rtol=1e-4)
+    constant = LearnerConfig(critic_lr=1e-2, **TINY)
+    np.testing.assert_allclose(_adam_steps(critic_optimizer(constant), 4), 1e-2, rtol=1e-4)
+    # Without the decay the optimiser state is plain Adam's, as in checkpoints written before
+    # the option existed; with it the state also counts the schedule's steps.
+    plain = init_learner(jax.random.PRNGKey(0), constant, OBS, ACT)
+    adam = optax.adam(1e-2).init(plain.critic_params)
+    assert jax.tree.structure(plain.critic_opt_state) == jax.tree.structure(adam)
+    state, step = _learner_and_update(cfg)
+    for i in range(3):
+        state, _ = step(state, _batch(20 + i), jax.random.PRNGKey(i))
+    counts = [int(x) for x in jax.tree.leaves(state.critic_opt_state) if x.ndim == 0]
+    assert counts and set(counts) == {3}
+    for bad in ({"lr_decay_updates": -1}, {"lr_final_fraction": 0.0},
+                {"lr_final_fraction": 1.5}):
+        with pytest.raises(ValueError, match=next(iter(bad))):
+            LearnerConfig(**bad)
 
 
 def test_update_normalises_obs_and_next_obs():

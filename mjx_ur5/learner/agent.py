@@ -70,6 +70,12 @@ class LearnerConfig:
     n_step: int = 3
     """Steps of reward summed before bootstrapping (n-step returns, cut at episode ends and at
     the end of each training iteration's chunk of env steps); 1 is Algorithm 1's target."""
+    lr_decay_updates: int = 0
+    """> 0: both learning rates fall linearly to lr_final_fraction of themselves over this
+    many learner updates (the actor's over its share of them, one in policy_delay), then stay
+    there; 0: constant rates."""
+    lr_final_fraction: float = 0.1
+    """With lr_decay_updates: the fraction of each learning rate left at the decay's end."""
 
     def __post_init__(self) -> None:
         if self.algo not in ALGOS:
@@ -95,6 +101,12 @@ class LearnerConfig:
             raise ValueError(f"action_penalty must be >= 0, got {self.action_penalty}")
         if self.actor_final_init < 0:
             raise ValueError(f"actor_final_init must be >= 0, got {self.actor_final_init}")
+        if not isinstance(self.lr_decay_updates, int) or self.lr_decay_updates < 0:
+            raise ValueError(f"lr_decay_updates must be an integer >= 0, got "
+                             f"{self.lr_decay_updates!r}")
+        if not 0.0 < self.lr_final_fraction <= 1.0:
+            raise ValueError(f"lr_final_fraction must lie in (0, 1], got "
+                             f"{self.lr_final_fraction}")
 
     @property
     def num_critics(self) -> int:
@@ -127,9 +139,27 @@ def _networks(cfg: LearnerConfig, action_size: int) -> tuple[Actor, Critic]:
             Critic(tuple(cfg.critic_hidden)))
 
 
-def _optimizer(lr: float, max_grad_norm: float) -> optax.GradientTransformation:
-    adam = optax.adam(lr)
+def _optimizer(lr: float, max_grad_norm: float, decay_steps: int = 0,
+               final_fraction: float = 1.0) -> optax.GradientTransformation:
+    """Adam at ``lr``, or falling linearly to ``final_fraction * lr`` over ``decay_steps`` of
+    its own updates (its state then also counts them); after a global-norm clip if
+    ``max_grad_norm``."""
+    rate = optax.linear_schedule(lr, lr * final_fraction, decay_steps) if decay_steps else lr
+    adam = optax.adam(rate)
     return optax.chain(optax.clip_by_global_norm(max_grad_norm), adam) if max_grad_norm else adam
+
+
+def critic_optimizer(cfg: LearnerConfig) -> optax.GradientTransformation:
+    """The critics' optimiser: one step per learner update."""
+    return _optimizer(cfg.critic_lr, cfg.max_grad_norm, cfg.lr_decay_updates,
+                      cfg.lr_final_fraction)
+
+
+def actor_optimizer(cfg: LearnerConfig) -> optax.GradientTransformation:
+    """The actor's optimiser: one step per ``effective_policy_delay`` learner updates, so its
+    decay spans the same updates as the critics'."""
+    steps = cfg.lr_decay_updates and max(1, cfg.lr_decay_updates // cfg.effective_policy_delay)
+    return _optimizer(cfg.actor_lr, cfg.max_grad_norm, steps, cfg.lr_final_fraction)
 
 
 def init_learner(key: jax.Array, cfg: LearnerConfig, obs_size: int,
@@ -146,8 +176,8 @@ def init_learner(key: jax.Array, cfg: LearnerConfig, obs_size: int,
         critic_params=critic_params,
         target_actor_params=actor_params,
         target_critic_params=critic_params,
-        actor_opt_state=_optimizer(cfg.actor_lr, cfg.max_grad_norm).init(actor_params),
-        critic_opt_state=_optimizer(cfg.critic_lr, cfg.max_grad_norm).init(critic_params),
+        actor_opt_state=actor_optimizer(cfg).init(actor_params),
+        critic_opt_state=critic_optimizer(cfg).init(critic_params),
         updates=jnp.zeros((), jnp.int32),
     )
 
@@ -229,7 +259,7 @@ def update(cfg: LearnerConfig, state: LearnerState, batch: Transition, normalize
     (c_loss, q), c_grads = jax.value_and_grad(critic_loss, has_aux=True)(
         state.critic_params, cfg, batch, target)
     c_grads = mean(c_grads)
-    c_updates, critic_opt_state = _optimizer(cfg.critic_lr, cfg.max_grad_norm).update(
+    c_updates, critic_opt_state = critic_optimizer(cfg).update(
         c_grads, state.critic_opt_state, state.critic_params)
     critic_params = optax.apply_updates(state.critic_params, c_updates)
 
@@ -237,7 +267,7 @@ def update(cfg: LearnerConfig, state: LearnerState, batch: Transition, normalize
         a_loss, a_grads = jax.value_and_grad(actor_loss)(
             state.actor_params, cfg, critic_params, batch.obs, action_size)
         a_grads = mean(a_grads)
-        a_updates, actor_opt_state = _optimizer(cfg.actor_lr, cfg.max_grad_norm).update(
+        a_updates, actor_opt_state = actor_optimizer(cfg).update(
             a_grads, state.actor_opt_state, state.actor_params)
         return optax.apply_updates(state.actor_params, a_updates), actor_opt_state, a_loss
 
