@@ -65,6 +65,15 @@ RATE_KEYS = {"pose": "pose_success_rate", "arrival": "success_rate"}
 T0_ENV = "MJX_UR5_RACE_T0"  # time.time() just before the worker process was started
 
 
+def cold_cache_env() -> dict[str, str]:
+    """This process's environment with JAX's persistent compilation cache off, train.py's
+    default one included: for a child process whose compile is timed."""
+    env = {k: v for k, v in os.environ.items()
+           if k not in ("JAX_COMPILATION_CACHE_DIR", "MJX_UR5_COMPILE_CACHE")}
+    env["JAX_ENABLE_COMPILATION_CACHE"] = "false"
+    return env
+
+
 # --- the summary over seeds -------------------------------------------------------------------
 def _median_or_none(values: list[float | None]) -> float | None:
     """The median of ``values`` with None (not reached) above every number; None when the
@@ -179,9 +188,7 @@ def run_worker(entry: dict, args: argparse.Namespace, out: Path) -> dict:
            "--sac-replay", str(args.sac_replay),
            *(["--brax-physics", args.brax_physics] if args.brax_physics else []),
            "--", *entry["flags"]]
-    env = {k: v for k, v in os.environ.items()
-           if k not in ("JAX_COMPILATION_CACHE_DIR", "MJX_UR5_COMPILE_CACHE")}
-    env["JAX_ENABLE_COMPILATION_CACHE"] = "false"
+    env = cold_cache_env()
     env[T0_ENV] = repr(time.time())
     print(f"[race] {entry['name']} seed {entry['seed']}: starting", flush=True)
     try:

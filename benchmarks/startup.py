@@ -29,7 +29,6 @@ from __future__ import annotations
 import argparse
 import csv
 import json
-import os
 import statistics
 import subprocess
 import sys
@@ -40,6 +39,7 @@ from pathlib import Path
 if __package__ in (None, ""):   # run as a script: the repo root on the path
     sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from benchmarks.provenance import TRAINING_PACKAGES, device_info, versions  # noqa: E402
+from benchmarks.race import cold_cache_env  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -91,9 +91,7 @@ def first_eval_wall(metrics: Path) -> float | None:
 
 def time_run(tree: Path, train_flags: list[str], timeout: float) -> dict:
     """One fresh ``train.py`` process of ``tree``: its seconds, or what went wrong."""
-    env = {k: v for k, v in os.environ.items()
-           if k not in ("JAX_COMPILATION_CACHE_DIR", "MJX_UR5_COMPILE_CACHE")}
-    env["JAX_ENABLE_COMPILATION_CACHE"] = "false"
+    env = cold_cache_env()
     with tempfile.TemporaryDirectory() as tmp:
         run_dir = Path(tmp) / "run"
         t0 = time.perf_counter()
