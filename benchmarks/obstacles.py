@@ -87,8 +87,12 @@ def env_rates(scenes: list[str], num_envs: int, chunk: int = 20, repeats: int = 
         for mode, slots in modes.items():
             batch = AutoResetVmap(env, num_envs, reset_slots=slots)
             carry = (jax.jit(batch.reset)(jax.random.PRNGKey(0)), jax.random.PRNGKey(1))
+            t0 = time.perf_counter()
             step = jax.jit(make_env_rollout(batch, chunk)).lower(carry).compile()
             rollouts[scene, mode] = [step, jax.block_until_ready(step(carry)), float("inf")]
+            # One line per compiled rollout: a run cut short still shows how far it got.
+            print(f"[obstacles] env rate: {scene} ({mode} resets) compiled in "
+                  f"{time.perf_counter() - t0:.1f} s", flush=True)
     for _ in range(repeats):
         for entry in rollouts.values():
             t0 = time.perf_counter()

@@ -153,3 +153,18 @@ def test_obstacles_benchmark_rates_only_writes_rates_and_no_rows(tmp_path, monke
     with pytest.raises(SystemExit):
         obstacles_benchmark.main(["--json", str(out), "--scene", "pillar.xml", "--rates-only",
                                   "--sps-envs", "0"])
+
+
+def test_env_rates_time_every_scene_and_say_each_compile(capsys):
+    """The rates themselves: free space once (its batch resets every env anyway), an
+    obstacle scene under training's batch and under resets of every env, each rate positive,
+    and one line per compiled rollout as it is ready."""
+    rates = obstacles_benchmark.env_rates(["reach.xml", "pillar.xml"], num_envs=2, chunk=2,
+                                          repeats=1, physics="chain")
+    assert set(rates) == {"reach.xml", "pillar.xml"}
+    assert rates["reach.xml"]["default"] == rates["reach.xml"]["reset_all"] > 0
+    assert rates["pillar.xml"]["default"] > 0 and rates["pillar.xml"]["reset_all"] > 0
+    lines = [line for line in capsys.readouterr().out.splitlines() if "env rate:" in line]
+    assert [line.split("env rate: ")[1].split(" compiled")[0] for line in lines] == \
+        ["reach.xml (default resets)", "pillar.xml (default resets)",
+         "pillar.xml (reset_all resets)"]
