@@ -23,3 +23,11 @@ def split_groups(argv: list[str], flag: str) -> tuple[list[str], list[tuple[str,
         groups.append((name, argv[j:k]))
         i = k
     return own, groups
+
+
+def split_dashdash(argv: list[str]) -> tuple[list[str], list[str]]:
+    """(flags before '--', flags after it); no '--': all are before."""
+    if "--" in argv:
+        i = argv.index("--")
+        return argv[:i], argv[i + 1:]
+    return argv, []

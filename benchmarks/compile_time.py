@@ -62,6 +62,7 @@ from pathlib import Path
 
 if __package__ in (None, ""):   # run as a script (and as its workers): the repo root on the path
     sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+from benchmarks.argsplit import split_dashdash  # noqa: E402
 from benchmarks.provenance import TRAINING_PACKAGES, device_info, versions  # noqa: E402
 
 DEFAULT = "default"
@@ -252,9 +253,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main() -> None:
-    argv = sys.argv[1:]
-    train_flags = argv[argv.index("--") + 1:] if "--" in argv else []
-    argv = argv[:argv.index("--")] if "--" in argv else argv
+    argv, train_flags = split_dashdash(sys.argv[1:])
     p = build_parser()
     args = p.parse_args(argv)
     if args.worker:

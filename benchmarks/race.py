@@ -56,7 +56,7 @@ from typing import Any
 
 if __package__ in (None, ""):   # run as a script (and as its workers): the repo root on the path
     sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-from benchmarks.argsplit import split_groups  # noqa: E402
+from benchmarks.argsplit import split_dashdash, split_groups  # noqa: E402
 
 THRESHOLDS = (0.9, 0.95, 0.99)
 OURS = ("ddpg", "td3")
@@ -467,7 +467,7 @@ def worker_brax(args: argparse.Namespace) -> dict:
 
 
 def worker(argv: list[str]) -> None:
-    own, flags = _split_dashdash(argv)
+    own, flags = split_dashdash(argv)
     p = argparse.ArgumentParser()
     p.add_argument("--worker", choices=("ours", "brax"), required=True)
     p.add_argument("--name", required=True)
@@ -481,14 +481,6 @@ def worker(argv: list[str]) -> None:
 
     Path(args.result).write_text(json.dumps({**entry, "device": jax.devices()[0].device_kind,
                                              **result}))
-
-
-def _split_dashdash(argv: list[str]) -> tuple[list[str], list[str]]:
-    """(flags before '--', flags after it)."""
-    if "--" in argv:
-        i = argv.index("--")
-        return argv[:i], argv[i + 1:]
-    return argv, []
 
 
 if __name__ == "__main__":

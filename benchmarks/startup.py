@@ -10,7 +10,7 @@ interpreter. Each round runs ``train.py`` once per tree, in turn, as a fresh pro
 compilation cache off, so that every tree sees the same drift of a shared machine. A tree is a
 directory holding a ``train.py`` (default: this checkout, named ``this``); to compare a change
 with the commit before it, check that commit out into a second directory and name both.
-The run is short: the train.py flags after ``--``, by default ``--total-env-steps`` of two
+The run is short: the train.py flags after ``--``, if any, else ``--total-env-steps`` of two
 held-out evaluations of the backend's preset.
 
 Per run: ``process_wall_s`` (process start to exit), ``compile_s`` and ``setup_s`` (from
@@ -27,7 +27,6 @@ JSON (schema_version 1): {"benchmark": "startup", "device", "timestamp", "versio
 from __future__ import annotations
 
 import argparse
-import csv
 import json
 import statistics
 import subprocess
@@ -36,10 +35,14 @@ import tempfile
 import time
 from pathlib import Path
 
+import numpy as np
+
 if __package__ in (None, ""):   # run as a script: the repo root on the path
     sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+from benchmarks.argsplit import split_dashdash  # noqa: E402
 from benchmarks.provenance import TRAINING_PACKAGES, device_info, versions  # noqa: E402
 from benchmarks.race import cold_cache_env  # noqa: E402
+from mjx_ur5.training.records import METRICS_CSV, read_metrics  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -79,14 +82,13 @@ def default_train_flags() -> list[str]:
 
 
 def first_eval_wall(metrics: Path) -> float | None:
-    """The wall-clock of the first row of ``metrics.csv`` that holds a held-out evaluation."""
-    if not metrics.is_file():
+    """The wall-clock of the first row of a run's metrics CSV (the file, or its run
+    directory) that holds a held-out evaluation; None without one."""
+    if not (metrics / METRICS_CSV if metrics.is_dir() else metrics).is_file():
         return None
-    with metrics.open() as f:
-        for row in csv.DictReader(f):
-            if row.get("eval_pose_success_rate") not in (None, ""):
-                return float(row["wall_seconds"])
-    return None
+    m = read_metrics(metrics)
+    evaluated = ~np.isnan(m["eval_pose_success_rate"])
+    return float(m["wall_seconds"][evaluated][0]) if evaluated.any() else None
 
 
 def time_run(tree: Path, train_flags: list[str], timeout: float) -> dict:
@@ -103,7 +105,7 @@ def time_run(tree: Path, train_flags: list[str], timeout: float) -> dict:
             return {"returncode": None, "error": f"no exit within {timeout:.0f} s"}
         wall = time.perf_counter() - t0
         result = {"returncode": proc.returncode, "process_wall_s": wall,
-                  "first_eval_wall_s": first_eval_wall(run_dir / "metrics.csv")}
+                  "first_eval_wall_s": first_eval_wall(run_dir)}
         summary = run_dir / "summary.json"
         if proc.returncode != 0 or not summary.is_file():
             result["error"] = " | ".join((proc.stderr or proc.stdout).strip().splitlines()[-3:])
@@ -144,9 +146,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    argv = sys.argv[1:] if argv is None else argv
-    train_flags = argv[argv.index("--") + 1:] if "--" in argv else None
-    argv = argv[:argv.index("--")] if "--" in argv else argv
+    argv, train_flags = split_dashdash(sys.argv[1:] if argv is None else argv)
     p = build_parser()
     args = p.parse_args(argv)
     if args.rounds < 1:
@@ -154,8 +154,7 @@ def main(argv: list[str] | None = None) -> int:
     trees = args.tree or [("this", ROOT)]
     if len({name for name, _ in trees}) != len(trees):
         p.error("give each --tree its own NAME")
-    if train_flags is None:
-        train_flags = default_train_flags()
+    train_flags = train_flags or default_train_flags()
     document = {"benchmark": "startup", "schema_version": 1,
                 "versions": versions(TRAINING_PACKAGES),
                 "settings": {"rounds": args.rounds, "train_flags": train_flags},
