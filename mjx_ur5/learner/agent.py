@@ -72,7 +72,8 @@ class LearnerConfig:
     the end of each training iteration's chunk of env steps); 1 is Algorithm 1's target."""
     lr_decay_updates: int = 0
     """> 0: both learning rates fall linearly to lr_final_fraction of themselves over this
-    many learner updates (the actor's over its share of them, one in policy_delay), then stay
+    many learner updates (the actor's over its share of them, one in policy_delay, counted from
+    its own first step, so after a critic_warmup its decay ends that much later), then stay
     there; 0: constant rates."""
     lr_final_fraction: float = 0.1
     """With lr_decay_updates: the fraction of each learning rate left at the decay's end."""
