@@ -60,12 +60,16 @@ def parse_tree(text: str) -> tuple[str, Path]:
 
 def tree_info(name: str, path: Path) -> dict:
     """A tree as the results name it: its git commit and whether its files differ from it
-    (None where it is no git checkout), not its path on this machine."""
+    (None where it is no git checkout), not its path on this machine. A folder inside a
+    checkout but not its top (a copy of some files, say) is no checkout of its own: the
+    commit and the changes of the checkout around it are not the folder's."""
     def git(*args):
         proc = subprocess.run(["git", "-C", str(path), *args], capture_output=True, text=True)
         return proc.stdout.strip() if proc.returncode == 0 else None
 
-    commit = git("rev-parse", "--short", "HEAD")
+    top = git("rev-parse", "--show-toplevel")
+    own = top is not None and Path(top).resolve() == path.resolve()
+    commit = git("rev-parse", "--short", "HEAD") if own else None
     status = git("status", "--porcelain", "--untracked-files=no") if commit else None
     return {"name": name, "commit": commit,
             "modified": None if status is None else bool(status)}

@@ -22,6 +22,19 @@ def test_a_tree_is_a_name_and_a_directory_with_train_py(tmp_path):
         startup.parse_tree(f"empty={tmp_path}")
 
 
+def test_a_tree_names_its_commit_only_where_it_is_the_top_of_a_checkout(tmp_path):
+    """The repository's root is a checkout and names its commit; a folder inside it (a copy
+    of the package, say) and a folder in no checkout name none."""
+    top = startup.tree_info("this", ROOT)
+    assert top["name"] == "this"
+    if top["commit"] is None:
+        pytest.skip("the repository is no git checkout here")
+    assert len(top["commit"]) >= 7 and isinstance(top["modified"], bool)
+    assert startup.tree_info("inner", ROOT / "mjx_ur5") == \
+        {"name": "inner", "commit": None, "modified": None}
+    assert startup.tree_info("none", tmp_path)["commit"] is None
+
+
 def test_the_first_evaluation_is_the_first_row_that_holds_one(tmp_path):
     metrics = tmp_path / "metrics.csv"
     metrics.write_text("env_steps,wall_seconds,eval_pose_success_rate\n"
