@@ -39,6 +39,12 @@ if not USER_XLA_FLAGS:
 import jax  # noqa: E402
 import numpy as np  # noqa: E402
 import pytest  # noqa: E402
+
+if os.environ.get("MJX_UR5_TEST_COMPILE_LOG"):   # opt-in: tests/compile_log.py says what
+    import compile_log  # noqa: E402
+
+    compile_log.start(os.environ["MJX_UR5_TEST_COMPILE_LOG"])
+
 from support import (  # noqa: E402
     NUM_ENVS,
     ROLLOUT_STEPS,
