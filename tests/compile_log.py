@@ -7,8 +7,9 @@ persistent-cache lookup with its key and whether it hit, all tagged with the tes
 (``PYTEST_CURRENT_TEST``). Processes that tests start (``train.py`` runs) are not recorded.
 
 ``python tests/compile_log.py DIR`` then prints the tests that compiled longest and the
-programs compiled under more than one cache key: the same function at several shapes or
-settings, which a shared shape would compile once.
+programs that cost most compile time over their cache misses, each with its number of keys:
+one function under several keys is compiled at several shapes or settings, which a shared
+shape would compile once.
 """
 
 from __future__ import annotations
