@@ -64,7 +64,13 @@ from mjx_ur5.baselines.via import ViaPlanner  # noqa: E402
 from mjx_ur5.cli import build_parser, config_from_args  # noqa: E402
 from mjx_ur5.config import RunConfig  # noqa: E402
 from mjx_ur5.env import make_env  # noqa: E402
-from mjx_ur5.training.imitate import ImitationError, ImitationHead, actor_head, imitate  # noqa: E402
+from mjx_ur5.training.imitate import (  # noqa: E402
+    ImitationError,
+    ImitationHead,
+    actor_head,
+    imitate,
+    teacher_of,
+)
 
 HEADS = ("actor", "choice", "clearance")
 
@@ -224,8 +230,7 @@ def run_head(name: str, cfg: RunConfig, seed: int, num_targets: int,
 
     heads = {None: result.head}
     if name == "clearance":   # the one network, acting at each threshold
-        teacher = ViaPlanner(make_env(cfg.env), seed=cfg.train.seed,   # imitate's own teacher
-                             clearance_weight=cfg.train.teacher_clearance_weight)
+        teacher = teacher_of(cfg)   # imitate's own teacher
         heads = {t: path_clearance_head(cfg, teacher, t) for t in thresholds}
     acts = {t: head_act(head) for t, head in heads.items()}
     run = {"train_seconds": result.wall_seconds, "compile_seconds": result.compile_seconds,

@@ -110,6 +110,10 @@ class TrainConfig:
     """--teacher via: rad of path time that the planner trades for each m of a path's
     clearance, up to ``baselines.via.CLEARANCE_CAP`` (``ViaPlanner``'s clearance_weight):
     above 0 it teaches roomier paths, 0 the quickest clear one."""
+    teacher_vias: int = 64
+    """--teacher via: via poses the planner tries per plan besides the direct move
+    (``ViaPlanner``'s num_via; its plans, re-plans and, for the choice heads, the number of
+    candidate paths): more find detours from tighter poses, at a proportional cost per plan."""
     devices: int = 1
     """Devices to train on, data-parallel: the envs, their observations and the replay buffer
     are split evenly over them, the networks and optimisers replicated, each update samples
@@ -124,7 +128,7 @@ class TrainConfig:
             value = getattr(self, name)
             if not isinstance(value, int) or value < 1:
                 raise ValueError(f"{name} must be a positive integer, got {value!r}")
-        for name in ("imitation_starts", "imitation_replans"):
+        for name in ("imitation_starts", "imitation_replans", "teacher_vias"):
             value = getattr(self, name)
             if not isinstance(value, int) or value < 0:
                 raise ValueError(f"{name} must be an integer >= 0, got {value!r}")

@@ -24,7 +24,15 @@ from mjx_ur5.evaluation.policy import load_policy
 from mjx_ur5.evaluation.rollout import rollout, summarize
 from mjx_ur5.learner.agent import init_learner, policy_action
 from mjx_ur5.learner.normalizer import Normalizer
-from mjx_ur5.training.imitate import actor_head, beta, imitate, make_collect, make_fit
+from mjx_ur5.training.imitate import (
+    ImitationError,
+    actor_head,
+    beta,
+    imitate,
+    make_collect,
+    make_fit,
+    teacher_of,
+)
 from mjx_ur5.training.main import main as train_main
 
 TINY = ["--scene", "pillar.xml", "--action-mode", "residual", "--teacher", "via",
@@ -272,6 +280,24 @@ def test_imitation_config_refuses_resume_and_devices():
         TrainConfig(teacher="via", devices=2)
     with pytest.raises(ValueError, match="teacher"):
         TrainConfig(teacher="rrt")
+
+
+def test_the_teacher_is_the_via_planner_the_config_names():
+    """``teacher_of`` builds imitate's planner: --teacher-vias via poses, drawn from the run's
+    seed (fewer poses are the first of more), and the run's clearance weight. A negative
+    count is refused, and a residual range the vias cannot be commanded with is an
+    ImitationError."""
+    few = teacher_of(_config(TINY + ["--teacher-vias", "8", "--teacher-clearance-weight", "5"]))
+    default = teacher_of(_config(TINY))
+    assert few.offsets.shape == (8, 4) and default.offsets.shape == (64, 4)
+    np.testing.assert_array_equal(np.asarray(few.offsets), np.asarray(default.offsets[:8]))
+    other_seed = teacher_of(_config(TINY + ["--seed", "1"]))
+    assert not np.array_equal(np.asarray(other_seed.offsets), np.asarray(default.offsets))
+    assert few.clearance_weight == 5.0 and default.clearance_weight == 0.0
+    with pytest.raises(ValueError, match="teacher_vias"):
+        TrainConfig(teacher_vias=-1)
+    with pytest.raises(ImitationError, match="residual_range"):
+        teacher_of(_config(TINY + ["--residual-range", "0.5"]))
 
 
 def test_imitation_runs_get_a_run_name_of_their_own():

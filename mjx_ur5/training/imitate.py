@@ -40,6 +40,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import optax
+from brax.envs.base import Env
 
 from mjx_ur5.baselines.via import ViaPlanner, replan_blocked
 from mjx_ur5.checkpoints import Checkpointer, CheckpointError
@@ -204,6 +205,18 @@ def make_fit(cfg: RunConfig, optimizer: optax.GradientTransformation, loss_fn: C
     return jax.jit(fit)
 
 
+def teacher_of(cfg: RunConfig, env: Env | None = None) -> ViaPlanner:
+    """The via-pose planner that ``imitate`` learns from under ``cfg`` (on ``env``, or on
+    ``make_env(cfg.env)``); raises ``ImitationError`` where the env's action mode or
+    residual range is one the planner cannot command."""
+    tc = cfg.train
+    try:
+        return ViaPlanner(env if env is not None else make_env(cfg.env), num_via=tc.teacher_vias,
+                          seed=tc.seed, clearance_weight=tc.teacher_clearance_weight)
+    except ValueError as err:
+        raise ImitationError(f"--teacher via: {err}") from err
+
+
 def imitate(cfg: RunConfig, run_dir: Path,
             should_stop: Callable[[], str | None] = lambda: None,
             log: Callable[[str], None] = print,
@@ -222,10 +235,7 @@ def imitate(cfg: RunConfig, run_dir: Path,
         raise ImitationError(f"--teacher via imitates a planner among obstacles; the scene "
                          f"{cfg.env.scene!r} has none (use an obstacle scene, e.g. "
                          "--scene clutter.xml)")
-    try:
-        teacher = ViaPlanner(env, seed=tc.seed, clearance_weight=tc.teacher_clearance_weight)
-    except ValueError as err:   # an action mode or residual range the planner cannot use
-        raise ImitationError(f"--teacher via: {err}") from err
+    teacher = teacher_of(cfg, env)
     head = make_head(cfg, teacher)
     obs_size = env.observation_size
     capacity = tc.imitation_rounds * (tc.num_envs * env.cfg.episode_length +
