@@ -113,7 +113,9 @@ class TrainConfig:
     teacher_vias: int = 64
     """--teacher via: via poses the planner tries per plan besides the direct move
     (``ViaPlanner``'s num_via; its plans, re-plans and, for the choice heads, the number of
-    candidate paths): more find detours from tighter poses, at a proportional cost per plan."""
+    candidate paths): more find detours from tighter poses, at a proportional cost per plan.
+    The default is ``baselines.via.NUM_VIA`` (this layer cannot import it; a test keeps the
+    two equal)."""
     devices: int = 1
     """Devices to train on, data-parallel: the envs, their observations and the replay buffer
     are split evenly over them, the networks and optimisers replicated, each update samples

@@ -14,7 +14,7 @@ import numpy as np
 import optax
 import pytest
 
-from mjx_ur5.baselines.via import ViaPlanner
+from mjx_ur5.baselines.via import NUM_VIA, ViaPlanner
 from mjx_ur5.cli import build_parser, config_from_args
 from mjx_ur5.config import RunConfig, TrainConfig
 from mjx_ur5.env import make_env
@@ -289,6 +289,7 @@ def test_the_teacher_is_the_via_planner_the_config_names():
     ImitationError."""
     few = teacher_of(_config(TINY + ["--teacher-vias", "8", "--teacher-clearance-weight", "5"]))
     default = teacher_of(_config(TINY))
+    assert TrainConfig().teacher_vias == NUM_VIA == 64
     assert few.offsets.shape == (8, 4) and default.offsets.shape == (64, 4)
     np.testing.assert_array_equal(np.asarray(few.offsets), np.asarray(default.offsets[:8]))
     other_seed = teacher_of(_config(TINY + ["--seed", "1"]))
