@@ -136,6 +136,33 @@ def choose(clearance: jax.Array, time: jax.Array, threshold: float) -> jax.Array
                      jnp.argmax(clearance, -1))
 
 
+def clearance_network(cfg: RunConfig, teacher: ViaPlanner):
+    """``(net, predict, act)`` of the path-clearance head: ``net`` gives one output per
+    candidate path of ``teacher`` (the direct move first, then its via offsets);
+    ``predict(params, normalizer, obs)`` is the predicted clearance (B, N), m, and each
+    candidate's time (B, N), rad; ``act(params, normalizer, obs, threshold)`` commands the
+    candidate ``choose`` picks, with the acting threshold an input, so that one compiled
+    rollout serves every threshold. Raises ``ImitationError`` unless the action mode is
+    'residual' and the goal pose is observed (see ``path_clearance_head``)."""
+    if cfg.env.action_mode != "residual" or not cfg.env.observe_goal_pose:
+        raise ImitationError("the path-clearance head commands offsets from the goal and "
+                             "times them from the goal's pose: it needs --action-mode "
+                             "residual and --observe-goal-pose")
+    n = teacher.action_size
+    offsets = jnp.concatenate([jnp.zeros((1, n)), teacher.offsets])     # (N, n), direct first
+    table = offsets / cfg.env.residual_range
+    net = ChoiceNet(tuple(cfg.learner.actor_hidden), offsets.shape[0])
+
+    def predict(params, normalizer, obs):
+        clearance = CLEARANCE_CAP * net.apply(params, normalizer.apply(obs))
+        return clearance, candidate_times(obs[..., -n:], offsets)
+
+    def act(params, normalizer, obs, threshold):
+        return table[choose(*predict(params, normalizer, obs), threshold)]
+
+    return net, predict, act
+
+
 def path_clearance_head(cfg: RunConfig, teacher: ViaPlanner,
                         threshold: float = 0.03) -> ImitationHead:
     """A network that predicts, for each candidate path of ``teacher``, the least clearance
@@ -147,22 +174,10 @@ def path_clearance_head(cfg: RunConfig, teacher: ViaPlanner,
     clearest, and commands that candidate's offset. Needs the 'residual' action mode and
     ``observe_goal_pose`` (the goal pose's move from the arm, the observation's last n
     values, gives each candidate's time); raises ``ImitationError`` otherwise."""
-    if cfg.env.action_mode != "residual" or not cfg.env.observe_goal_pose:
-        raise ImitationError("the path-clearance head commands offsets from the goal and "
-                             "times them from the goal's pose: it needs --action-mode "
-                             "residual and --observe-goal-pose")
-    n = teacher.action_size
-    offsets = jnp.concatenate([jnp.zeros((1, n)), teacher.offsets])     # (N, n), direct first
-    table = offsets / cfg.env.residual_range
-    net = ChoiceNet(tuple(cfg.learner.actor_hidden), offsets.shape[0])
-
-    def predict(params, normalizer, obs):
-        """Predicted clearance (B, N), m, and each candidate's time (B, N), rad."""
-        clearance = CLEARANCE_CAP * net.apply(params, normalizer.apply(obs))
-        return clearance, candidate_times(obs[..., -n:], offsets)
+    net, predict, act_at = clearance_network(cfg, teacher)
 
     def act(params, normalizer, obs):
-        return table[choose(*predict(params, normalizer, obs), threshold)]
+        return act_at(params, normalizer, obs, threshold)
 
     def start_label_of(state):   # reads no plan: a state of the env's own reset will do
         _, clearance, _ = teacher.candidates(state)
@@ -177,7 +192,7 @@ def path_clearance_head(cfg: RunConfig, teacher: ViaPlanner,
 
     return ImitationHead(init=lambda key: net.init(key, jnp.zeros((1, teacher.observation_size))),
                          act=act, label_of=label_of, loss_fn=loss_fn,
-                         label_shape=(offsets.shape[0],), start_label_of=start_label_of)
+                         label_shape=(net.choices,), start_label_of=start_label_of)
 
 
 MAKE_HEAD = {"actor": actor_head, "choice": choice_head, "clearance": path_clearance_head}
@@ -228,20 +243,25 @@ def run_head(name: str, cfg: RunConfig, seed: int, num_targets: int,
             curve = [[float(r["wall_seconds"]), int(r["env_steps"]),
                       float(r["eval_success_rate"])] for r in csv.DictReader(f)]
 
-    heads = {None: result.head}
+    act, policies = head_act(result.head), {None: result.policy}
     if name == "clearance":   # the one network, acting at each threshold
-        teacher = teacher_of(cfg)   # imitate's own teacher
-        heads = {t: path_clearance_head(cfg, teacher, t) for t in thresholds}
-    acts = {t: head_act(head) for t, head in heads.items()}
+        _, _, act_at = clearance_network(cfg, teacher_of(cfg))   # imitate's own teacher
+
+        def act(policy, obs):   # the threshold travels in the policy: one compile for all
+            return act_at(policy["actor_params"], policy["normalizer"], obs,
+                          policy["threshold"])
+
+        policies = {t: {**result.policy, "threshold": jnp.float32(t)} for t in thresholds}
     run = {"train_seconds": result.wall_seconds, "compile_seconds": result.compile_seconds,
            "env_steps": result.env_steps, "rounds": len(curve),
            "stopped_by": result.stopped_by, "curve": curve}
     # The shield picks servo targets, so it filters the head's residual commands exactly
     # as it does the actor's (mjx_ur5/env/shield.py).
+    # One env per margin: the evaluator's compiled rollout is keyed on the env's identity.
+    envs = {margin: make_env(cfg.env.replace(shield_margin=margin)) for margin in shields}
     return [{"head": name, "threshold": t,
-             **actor_row(make_env(cfg.env.replace(shield_margin=margin)), act,
-                         result.policy, seed, num_targets), **run}
-            for t, act in acts.items() for margin in shields]
+             **actor_row(envs[margin], act, policy, seed, num_targets), **run}
+            for t, policy in policies.items() for margin in shields]
 
 
 def main(argv: list[str] | None = None) -> int:

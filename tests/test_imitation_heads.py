@@ -154,6 +154,16 @@ def test_path_clearance_head_labels_times_and_choice():
         loss = float(head.loss_fn(p, normalizer, states.obs, label))
         assert loss == pytest.approx(float(np.mean(np.square(b - np.asarray(label)))),
                                      rel=1e-5)
+    # With the threshold an input, one act serves every threshold as its own head does.
+    _, _, act_at = imitation_heads.clearance_network(cfg, teacher)
+    obs = jax.random.normal(jax.random.PRNGKey(5), (256, env.observation_size))
+    picks = []
+    for threshold in (-0.1, 0.0, 0.02):
+        own = imitation_heads.path_clearance_head(cfg, teacher, threshold)
+        action = act_at(params, normalizer, obs, jnp.float32(threshold))
+        np.testing.assert_array_equal(action, own.act(params, normalizer, obs))
+        picks.append(np.asarray(action))
+    assert not np.array_equal(picks[0], picks[-1])   # the threshold changes some choices
     with pytest.raises(ValueError, match="observe-goal-pose"):
         imitation_heads.path_clearance_head(
             _config(["--scene", "clutter.xml", "--action-mode", "residual"]), teacher)
