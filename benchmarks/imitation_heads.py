@@ -128,7 +128,8 @@ def candidate_times(to_goal: jax.Array, offsets: jax.Array) -> jax.Array:
     return jnp.abs(to_goal[..., None, :] + offsets).max(-1) + jnp.abs(offsets).max(-1)
 
 
-def choose(clearance: jax.Array, time: jax.Array, threshold: float) -> jax.Array:
+def choose(clearance: jax.Array, time: jax.Array,
+           threshold: float | jax.Array) -> jax.Array:
     """Index (...,) of the quickest candidate whose ``clearance`` (..., N) is at least
     ``threshold``, or where none is, of the clearest."""
     clear = clearance >= threshold
@@ -243,7 +244,6 @@ def run_head(name: str, cfg: RunConfig, seed: int, num_targets: int,
             curve = [[float(r["wall_seconds"]), int(r["env_steps"]),
                       float(r["eval_success_rate"])] for r in csv.DictReader(f)]
 
-    act, policies = head_act(result.head), {None: result.policy}
     if name == "clearance":   # the one network, acting at each threshold
         _, _, act_at = clearance_network(cfg, teacher_of(cfg))   # imitate's own teacher
 
@@ -252,6 +252,8 @@ def run_head(name: str, cfg: RunConfig, seed: int, num_targets: int,
                           policy["threshold"])
 
         policies = {t: {**result.policy, "threshold": jnp.float32(t)} for t in thresholds}
+    else:
+        act, policies = head_act(result.head), {None: result.policy}
     run = {"train_seconds": result.wall_seconds, "compile_seconds": result.compile_seconds,
            "env_steps": result.env_steps, "rounds": len(curve),
            "stopped_by": result.stopped_by, "curve": curve}
