@@ -214,6 +214,19 @@ def _partial_path(result_path: Path) -> Path:
     return result_path.with_name(result_path.stem + ".partial.json")
 
 
+def run_dir_of(out: Path, name: str, seed: int) -> Path:
+    """The run directory a worker of ours trains in, under the race's ``--out``."""
+    return out / f".race_run_{name}_{seed}"
+
+
+def used_run_dirs(entries: list[dict], out: Path) -> list[Path]:
+    """The run directories of our ``entries`` that already exist under ``out``: an earlier
+    race's runs, which train.py refuses to overwrite and whose metrics must not be read as
+    this race's."""
+    return [d for e in entries if e["kind"] == "ours"
+            if (d := run_dir_of(out, e["name"], e["seed"])).exists()]
+
+
 def our_curve(run_dir: Path, offset: float, criterion: str) -> list[list[float]]:
     """[[s from process start, env steps, rate, arrival rate], ...] of the evaluated rows of
     a run's metrics.csv, whose wall_seconds count from the run's start, ``offset`` s after
@@ -281,8 +294,14 @@ def parent(argv: list[str]) -> None:
                 "versions": versions(tuple(dict.fromkeys((*TRAINING_PACKAGES,
                                                           *PEER_PACKAGES)))),
                 "trainers": []}
+    entries = plan(args.trainers, variants, args.seeds)
+    used = used_run_dirs(entries, args.out)
+    if used:
+        p.error(f"{args.out} already holds the runs of an earlier race "
+                f"({', '.join(d.name for d in used)}); pass another --out, or move them away "
+                f"(nothing was started or removed)")
     path = None
-    for entry in plan(args.trainers, variants, args.seeds):
+    for entry in entries:
         result = run_worker(entry, args, args.out)
         document["trainers"].append(result)
         if path is None and result.get("device"):
@@ -393,7 +412,10 @@ def worker_ours(args: argparse.Namespace, flags: list[str]) -> dict:
     from mjx_ur5.training.run import train
 
     preset = default_preset(jax.default_backend())
-    run_dir = Path(args.result).parent / f".race_run_{args.name}_{args.seed}"
+    run_dir = run_dir_of(Path(args.result).parent, args.name, args.seed)
+    if run_dir.exists():
+        # No partial file: the parent must not read another run's metrics as this worker's.
+        raise SystemExit(f"[{args.name}] {run_dir} already holds a run; nothing was started")
     given = ["--seed", str(args.seed), "--run-dir", str(run_dir), "--no-progress",
              "--num-eval-targets", str(args.eval_targets), "--eval-seed", str(args.eval_seed),
              "--eval-every", str(args.eval_every), "--checkpoint-every", str(10**12),

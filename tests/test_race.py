@@ -153,3 +153,37 @@ def test_merge_joins_races_of_one_protocol_and_refuses_others(tmp_path):
     table = report.render(merged_out)
     assert "| td3 (ours) | 0 1 | 2/2, 31.0 s | 2/2, 31.0 s | 2/2, 50.0 s |" in table
     assert "Merged from a.json, b.json." in table
+
+
+def test_a_race_refuses_an_out_folder_holding_an_earlier_races_runs(tmp_path, monkeypatch,
+                                                                    capsys):
+    """A second race into the same --out would find its workers' run directories taken:
+    train.py refuses them, and the parent would read the earlier runs' metrics.csv as the
+    new workers' curves. The parent stops before starting any worker and removes nothing."""
+    earlier = race.run_dir_of(tmp_path, "td3_fast", 1)
+    earlier.mkdir()
+    (earlier / "metrics.csv").write_text("env_steps\n")
+    monkeypatch.setattr(race.subprocess, "run", lambda *a, **k: pytest.fail("worker started"))
+    with pytest.raises(SystemExit) as stop:
+        race.parent(["--out", str(tmp_path), "--trainers", "ppo", "--seeds", "0", "1",
+                     "--variant", "td3_fast", "--", "--batch-size", "8192"])
+    assert stop.value.code == 2
+    err = capsys.readouterr().err
+    assert ".race_run_td3_fast_1" in err and "another --out" in err
+    assert (earlier / "metrics.csv").is_file()
+    # Brax's workers keep no run directory; fresh seeds of ours pass.
+    entries = race.plan(["td3", "ppo"], [], [0, 1])
+    assert race.used_run_dirs(entries, tmp_path) == []
+    race.run_dir_of(tmp_path, "td3", 0).mkdir()
+    assert race.used_run_dirs(entries, tmp_path) == [tmp_path / ".race_run_td3_0"]
+
+
+def test_a_worker_of_ours_leaves_no_partial_result_for_a_used_run_dir(tmp_path):
+    """Were the parent's check bypassed, the worker stops before training and writes no
+    partial file, so the parent reports no result instead of another run's curve."""
+    race.run_dir_of(tmp_path, "td3", 0).mkdir()
+    result = tmp_path / ".race_td3_0.json"
+    args = argparse.Namespace(result=str(result), name="td3", seed=0)
+    with pytest.raises(SystemExit, match="already holds a run"):
+        race.worker_ours(args, [])
+    assert not race._partial_path(result).exists() and not result.exists()
