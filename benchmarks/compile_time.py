@@ -35,8 +35,9 @@ first iteration: the trace and the two lowerings, then the largest of the three 
 (train.py builds the initial state and compiles the evaluator in threads beside the iteration).
 
 Each ``--xla-flags=SET`` (the ``=`` form, as the value itself starts with ``--``) adds one set;
-``default`` (the only set if none is given) means XLA_FLAGS unset, so mjx_ur5 chooses (its CPU
-flag on jaxlib 0.5-0.10); any other value is put into XLA_FLAGS as given. The settings are
+``default`` (the only set if none is given) means XLA_FLAGS unset, so mjx_ur5 chooses (its GPU
+start-up flag, and its CPU flag on jaxlib 0.5-0.10); ``''`` means XLA's own defaults; any other
+value is put into XLA_FLAGS as given. The settings are
 train.py's flags after ``--`` (default: the backend's preset). Never uses a compilation cache.
 
 JSON (schema_version 1): {"benchmark": "compile_time", "device", "versions", "settings",

@@ -250,7 +250,7 @@ def salvage(partial: dict, criterion: str, status) -> dict | None:
     if not (run_dir / METRICS_CSV).is_file():
         return None
     curve = our_curve(run_dir, partial["offset"], criterion)
-    return {"device": partial["device"],
+    return {"device": partial["device"], "xla_flags": partial.get("xla_flags"),
             **outcome(curve, None, compile_s=None, flags=partial["flags"],
                       stopped=f"worker stopped (exit status {status}); curve from its "
                               f"metrics.csv")}
@@ -425,7 +425,7 @@ def worker_ours(args: argparse.Namespace, flags: list[str]) -> dict:
     # For the parent, should this process be stopped before it writes its result.
     _partial_path(Path(args.result)).write_text(json.dumps(
         {"run_dir": str(run_dir), "offset": race_clock(), "flags": flags,
-         "device": jax.devices()[0].device_kind}))
+         "device": jax.devices()[0].device_kind, "xla_flags": os.environ.get("XLA_FLAGS")}))
     result = train(cfg, log=lambda msg: print(f"[{args.name}] {msg}", flush=True),
                    stop_when=lambda summary: float(summary[key]) >= THRESHOLDS[-1])
     offset = result.started_at - float(os.environ.get(T0_ENV, _START))
@@ -501,7 +501,9 @@ def worker(argv: list[str]) -> None:
     result = worker_ours(args, flags) if args.worker == "ours" else worker_brax(args)
     import jax  # started by the trainer already
 
+    # XLA_FLAGS as the backend read them: the user's, or those importing mjx_ur5 set.
     Path(args.result).write_text(json.dumps({**entry, "device": jax.devices()[0].device_kind,
+                                             "xla_flags": os.environ.get("XLA_FLAGS"),
                                              **result}))
 
 

@@ -15,6 +15,13 @@ from importlib import metadata
 # only for the jaxlib releases that accept it.
 CPU_FAST_FLAG = "--xla_cpu_use_fusion_emitters=false"
 FLAG_JAXLIB_RANGE = ((0, 5), (0, 11))  # [first, last) jaxlib (major, minor) that take it
+# On a GPU, XLA autotunes every matrix product of a program over Triton kernel configurations,
+# compiling each candidate; for the GPU preset's training iteration that is most of its
+# compile. With Triton's matrix kernels off, cuBLAS serves the products: the iteration
+# compiles in about half the time and runs about 12% slower, and a cold run reaches its
+# held-out thresholds sooner (docs/results.md, "Start-up and compilation"). The flag touches
+# only the GPU backend; every jaxlib in the tested range accepts it.
+GPU_FAST_START_FLAG = "--xla_gpu_enable_triton_gemm=false"
 
 
 def jaxlib_version() -> tuple[int, int] | None:
@@ -26,17 +33,23 @@ def jaxlib_version() -> tuple[int, int] | None:
         return None
 
 
-def configure_xla(version: tuple[int, int] | None = None) -> bool:
-    """Set XLA_FLAGS to the fast CPU setting unless the user chose XLA_FLAGS themselves.
+def default_xla_flags(version: tuple[int, int] | None) -> str:
+    """XLA_FLAGS for jaxlib ``version``: the GPU start-up flag, and the CPU flag where that
+    jaxlib accepts it."""
+    cpu = version is not None and FLAG_JAXLIB_RANGE[0] <= version < FLAG_JAXLIB_RANGE[1]
+    return " ".join([CPU_FAST_FLAG] * cpu + [GPU_FAST_START_FLAG])
 
-    Returns True if this call set the flag. Must run before JAX creates its CPU client.
+
+def configure_xla(version: tuple[int, int] | None = None) -> bool:
+    """Set XLA_FLAGS to ``default_xla_flags`` unless the user chose XLA_FLAGS themselves (an
+    empty XLA_FLAGS keeps XLA's own defaults).
+
+    Returns True if this call set XLA_FLAGS. Must run before JAX creates its first client.
     """
     if "XLA_FLAGS" in os.environ:
         return False
-    version = jaxlib_version() if version is None else version
-    if version is None or not FLAG_JAXLIB_RANGE[0] <= version < FLAG_JAXLIB_RANGE[1]:
-        return False
-    os.environ["XLA_FLAGS"] = CPU_FAST_FLAG
+    os.environ["XLA_FLAGS"] = default_xla_flags(jaxlib_version() if version is None
+                                                else version)
     return True
 
 

@@ -25,13 +25,13 @@ if not os.environ.get("JAX_COMPILATION_CACHE_DIR"):
 
 # The tests compile far more than they run: XLA's CPU backend compiles their programs with
 # LLVM at -O0 and without its expensive passes, which costs run time that these short
-# rollouts barely pay. Appended to the package's own flag (set on import, before any
+# rollouts barely pay. Appended to the package's own flags (set on import, before any
 # backend starts); a user's XLA_FLAGS are left as they are. Results differ from the
 # optimised programs' by rounding (which training carries on), and tests that compare two
 # programs compiled apart allow for it (docs/design.md, "Tests").
 TEST_XLA_FLAGS = "--xla_backend_optimization_level=0 --xla_llvm_disable_expensive_passes=true"
 USER_XLA_FLAGS = "XLA_FLAGS" in os.environ
-import mjx_ur5  # noqa: E402,F401,I001  (sets the CPU fast flag where jaxlib takes it)
+import mjx_ur5  # noqa: E402,F401,I001  (sets the package's XLA flags)
 
 if not USER_XLA_FLAGS:
     os.environ["XLA_FLAGS"] = f"{os.environ.get('XLA_FLAGS', '')} {TEST_XLA_FLAGS}".strip()

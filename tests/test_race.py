@@ -82,7 +82,7 @@ def test_a_worker_killed_before_its_result_keeps_its_curve(tmp_path, monkeypatch
         result = Path(cmd[cmd.index("--result") + 1])
         race._partial_path(result).write_text(json.dumps(
             {"run_dir": str(run_dir), "offset": 7.5, "flags": entry["flags"],
-             "device": "cpu"}))
+             "device": "cpu", "xla_flags": "--xla_gpu_enable_triton_gemm=false"}))
         raise subprocess.TimeoutExpired(cmd, timeout)
 
     monkeypatch.setattr(race.subprocess, "run", killed_worker)
@@ -90,6 +90,7 @@ def test_a_worker_killed_before_its_result_keeps_its_curve(tmp_path, monkeypatch
     assert r["curve"] == [[9.5, 2_000_000, 0.5, 0.6], [11.5, 4_000_000, 0.991, 0.995]]
     assert r["seconds_to"] == {"0.9": 11.5, "0.95": 11.5, "0.99": 11.5}
     assert r["startup_s"] is None and r["compile_s"] is None and r["device"] == "cpu"
+    assert r["xla_flags"] == "--xla_gpu_enable_triton_gemm=false"
     assert "killed" in r["stopped"] and r["name"] == "td3"
     assert "td3 seed 0: 0.9: 11.5 s" in race.summary_line(r)
     assert not list(tmp_path.glob("*.partial.json"))

@@ -1,4 +1,5 @@
-"""The process-level XLA flag that keeps MJX fast on the CPU (upstream jax-ml/jax #26145)."""
+"""The process-level XLA flags: the one that keeps MJX fast on the CPU (upstream jax-ml/jax
+#26145) and the one that shortens a GPU program's compile (cuBLAS for its matrix products)."""
 
 from __future__ import annotations
 
@@ -12,6 +13,7 @@ from mjx_ur5._xla import (
     CACHE_ENV,
     CPU_FAST_FLAG,
     FLAG_JAXLIB_RANGE,
+    GPU_FAST_START_FLAG,
     configure_xla,
     default_compile_cache,
     enable_compile_cache,
@@ -19,15 +21,17 @@ from mjx_ur5._xla import (
 )
 
 
-def test_flag_is_the_fusion_emitter_switch():
+def test_flags_are_the_fusion_emitter_and_triton_gemm_switches():
     assert CPU_FAST_FLAG == "--xla_cpu_use_fusion_emitters=false"
+    assert GPU_FAST_START_FLAG == "--xla_gpu_enable_triton_gemm=false"
 
 
 @pytest.mark.parametrize("version", [(0, 7), (0, 10)])  # slow without the flag
-def test_sets_the_flag_when_xla_flags_is_unset(monkeypatch, version):
+def test_sets_both_flags_when_xla_flags_is_unset(monkeypatch, version):
     monkeypatch.delenv("XLA_FLAGS", raising=False)
     assert configure_xla(version) is True
-    assert os.environ["XLA_FLAGS"] == "--xla_cpu_use_fusion_emitters=false"
+    assert os.environ["XLA_FLAGS"] == (
+        "--xla_cpu_use_fusion_emitters=false --xla_gpu_enable_triton_gemm=false")
 
 
 @pytest.mark.parametrize("version", [(0, 7), (0, 10), (0, 11)])
@@ -38,15 +42,22 @@ def test_leaves_the_users_xla_flags_alone(monkeypatch, version):
 
 
 @pytest.mark.parametrize("version", [(0, 11), (0, 4), None])
-def test_no_flag_for_a_jaxlib_that_rejects_it(monkeypatch, version):
-    """jaxlib 0.11 aborts on the (removed) flag; None: version unknown."""
+def test_no_cpu_flag_for_a_jaxlib_that_rejects_it(monkeypatch, version):
+    """jaxlib 0.11 aborts on the (removed) CPU flag; None: version unknown. The GPU flag is
+    set all the same."""
     monkeypatch.delenv("XLA_FLAGS", raising=False)
     monkeypatch.setattr("mjx_ur5._xla.jaxlib_version", lambda: None)
-    assert configure_xla(version) is False
-    assert "XLA_FLAGS" not in os.environ
+    assert configure_xla(version) is True
+    assert os.environ["XLA_FLAGS"] == "--xla_gpu_enable_triton_gemm=false"
 
 
-def test_importing_any_part_of_the_package_sets_the_flag():
+def test_an_empty_xla_flags_keeps_xlas_own_defaults(monkeypatch):
+    monkeypatch.setenv("XLA_FLAGS", "")
+    assert configure_xla((0, 10)) is False
+    assert os.environ["XLA_FLAGS"] == ""
+
+
+def test_importing_any_part_of_the_package_sets_the_flags():
     """In a fresh interpreter without XLA_FLAGS, importing a submodule runs the package's
     ``configure_xla`` before anything of JAX computes."""
     code = "import mjx_ur5.env, os; print(os.environ.get('XLA_FLAGS', '<unset>'))"
@@ -54,7 +65,8 @@ def test_importing_any_part_of_the_package_sets_the_flag():
     out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True,
                          check=True, timeout=120)
     accepted = FLAG_JAXLIB_RANGE[0] <= jaxlib_version() < FLAG_JAXLIB_RANGE[1]
-    assert out.stdout.strip().splitlines()[-1] == (CPU_FAST_FLAG if accepted else "<unset>")
+    expected = f"{CPU_FAST_FLAG} {GPU_FAST_START_FLAG}" if accepted else GPU_FAST_START_FLAG
+    assert out.stdout.strip().splitlines()[-1] == expected
 
 
 # --- persistent compilation cache (train.py / eval.py --compile-cache) ---------------------
