@@ -277,6 +277,10 @@ def parent(argv: list[str]) -> None:
                    help="built-in trainers: ours (ddpg, td3) and Brax's (ppo, sac)")
     p.add_argument("--seeds", type=int, nargs="+", default=[0, 1])
     p.add_argument("--name", default="", help="file name stem (default race_<device>_<date>)")
+    p.add_argument("--label-suffix", default="",
+                   help="appended to every trainer's name in the results (the workers run "
+                        "under their own names), so that races run under different settings "
+                        "of the environment, e.g. XLA_FLAGS, can be merged side by side")
     _shared_flags(p)
     p.add_argument("--grace", type=float, default=60.0,
                    help="seconds past the budget before a worker is killed")
@@ -303,6 +307,8 @@ def parent(argv: list[str]) -> None:
     path = None
     for entry in entries:
         result = run_worker(entry, args, args.out)
+        if args.label_suffix:
+            result = {**result, "name": entry["name"] + args.label_suffix}
         document["trainers"].append(result)
         if path is None and result.get("device"):
             document["device"] = result["device"]

@@ -188,3 +188,25 @@ def test_a_worker_of_ours_leaves_no_partial_result_for_a_used_run_dir(tmp_path):
     with pytest.raises(SystemExit, match="already holds a run"):
         race.worker_ours(args, [])
     assert not race._partial_path(result).exists() and not result.exists()
+
+
+def test_a_label_suffix_names_the_results_not_the_workers(tmp_path, monkeypatch):
+    """``--label-suffix`` renames every trainer in the race's file (so that two races run
+    under different XLA_FLAGS merge side by side), while each worker still runs as its own
+    trainer: Brax's settings and our run directories are looked up by that name."""
+    started = []
+
+    def fake_worker(entry, args, out):
+        started.append(entry["name"])
+        curve = [[10.0, 0, 0.5, 0.5], [20.0, 1_000_000, 0.995, 0.995]]
+        return {**entry, "device": "cpu", "xla_flags": "", **race.outcome(curve, 9.0)}
+
+    monkeypatch.setattr(race, "run_worker", fake_worker)
+    race.parent(["--out", str(tmp_path), "--name", "r", "--trainers", "td3", "ppo", "--seeds",
+                 "0", "--label-suffix", "_triton"])
+    assert started == ["td3", "ppo"]
+    doc = json.loads((tmp_path / "r.json").read_text())
+    assert [t["name"] for t in doc["trainers"]] == ["td3_triton", "ppo_triton"]
+    assert [s["name"] for s in doc["summary"]] == ["td3_triton", "ppo_triton"]
+    # ppo_triton still counts as Brax's: ours is compared against it.
+    assert doc["summary"][0]["vs_best_brax"]["0.99"] == pytest.approx(1.0)
