@@ -258,3 +258,31 @@ def test_pose_failures_are_named_far_tilted_or_both():
     assert [b["pose_successes"] for b in out["by_start_distance"]] == [1, 0, 0, 0, 1]
     assert "1 arrived tilted, 1 far (tool down), 2 far and tilted" in \
         "\n".join(report.failure_lines(out))
+
+
+def test_closest_distance_and_receding_steps_of_a_circling_failure():
+    """Hand-built goal distances (T+1 = 6 samples, three episodes): one closing steadily and
+    ending early (steps 3: samples past its end ignored), one that comes to 2.5 cm and then
+    circles (away on 2 of its 5 steps), one that stands still (growth below RECEDING_M)."""
+    d = np.array([[0.30, 0.50, 0.20],
+                  [0.20, 0.10, 0.20 + 0.5 * metrics.RECEDING_M],
+                  [0.10, 0.025, 0.20],
+                  [0.015, 0.06, 0.20],
+                  [0.90, 0.03, 0.20],
+                  [0.00, 0.08, 0.20]])
+    steps = np.array([3, 5, 5])
+    assert metrics.closest_distance(d, steps).tolist() == pytest.approx([0.015, 0.025, 0.20])
+    assert metrics.receding_fraction(d, steps).tolist() == pytest.approx([0.0, 0.4, 0.0])
+    # d[3] 0.06 > 0.025, d[5] 0.08 > 0.03: two of five steps; d[4] 0.03 < 0.06 is closing.
+    assert np.isnan(metrics.receding_fraction(d, np.array([0, 5, 5]))[0])
+    per_episode = {
+        "success": np.array([True, False, False]),
+        "initial_distance": d[0], "final_orientation_angle_deg": np.zeros(3),
+        "limit_stops": np.zeros(3), "final_distance": np.array([0.015, 0.08, 0.20]),
+        "closest_distance": metrics.closest_distance(d, steps),
+        "receding_fraction": metrics.receding_fraction(d, steps)}
+    out = metrics.failure_breakdown(per_episode)
+    assert out["closest_distance"]["median"] == pytest.approx(0.1125)   # of 0.025 and 0.20
+    assert out["receding_fraction"] == {"failures": pytest.approx(0.2), "successes": 0.0}
+    assert ("the failures came within 112 mm of their targets (median) and moved away on 20% "
+            "of their steps (successes: 0%)") in "\n".join(report.failure_lines(out))

@@ -25,13 +25,17 @@ episodes with them, so the planner and the learned policy share one definition.
   stalled                 timed out with the arm at rest: no actuated joint moved more than
                           ``STALL_RAD`` over the last ``STALL_STEPS`` control steps (as
                           where a safety shield holds every step a policy asks for)
+  closest_distance        the least |goal - end effector| over the episode, m
+  receding_fraction       the fraction of the episode's control steps in which the end
+                          effector moved away from the goal by more than ``RECEDING_M``
   success intervals       Wilson score interval (95% by default)
   trials                  success over the first 10 / 20 / 40 episodes (the paper's Table 1)
 
 ``failure_breakdown`` says where the failures are: success by start distance (how far the end
 effector starts from its target), and how many failed episodes end with the tool flipped
 (pointing above the horizontal, more than 90 degrees from down: the arm went over the top),
-pushed against a joint's hard stop, timed out, or stalled.
+pushed against a joint's hard stop, timed out, or stalled, and how near the failures came
+and how often they moved away (a policy circling near its target recedes on many steps).
 """
 
 from __future__ import annotations
@@ -202,10 +206,34 @@ def episode_metrics(traj, env_cfg) -> dict[str, np.ndarray]:
         "ee_path_length": path_length(traj.end_effector, steps),
         "timed_out": timed_out,
         "stalled": stalled(q, timed_out),
+        "closest_distance": closest_distance(traj.distance, steps),
+        "receding_fraction": receding_fraction(traj.distance, steps),
         **({} if collision is None else {
             "collision": collision,
             "min_clearance": np.asarray(traj.min_clearance, np.float64)}),
     }
+
+
+RECEDING_M = 1e-4  # growth of the goal distance in one control step that counts as receding
+
+
+def closest_distance(distance: np.ndarray, steps: np.ndarray) -> np.ndarray:
+    """The least of each episode's goal distances ``distance`` (T+1, B) over its samples
+    0..steps."""
+    d = np.asarray(distance, np.float64)
+    valid = np.arange(d.shape[0])[:, None] <= np.asarray(steps)[None]
+    return np.where(valid, d, np.inf).min(axis=0)
+
+
+def receding_fraction(distance: np.ndarray, steps: np.ndarray,
+                      tol: float = RECEDING_M) -> np.ndarray:
+    """The fraction of each episode's control steps 1..steps in which its goal distance grew
+    by more than ``tol``; NaN for an episode of no steps."""
+    d = np.asarray(distance, np.float64)
+    grew = (d[1:] - d[:-1]) > tol
+    valid = np.arange(1, d.shape[0])[:, None] <= np.asarray(steps)[None]
+    n = valid.sum(axis=0)
+    return np.where(n > 0, (grew & valid).sum(axis=0) / np.maximum(n, 1), np.nan)
 
 
 def stats(values: np.ndarray) -> dict[str, float] | None:
@@ -271,7 +299,10 @@ def failure_breakdown(per_episode: dict[str, np.ndarray],
     None for the last; rates None for an empty bin), 'failures' (episodes that never arrived),
     'tool_flipped' (of those, ending more than 90 degrees from down), 'limit_stopped' (of
     those, a hard stop acted), 'timed_out' and 'stalled' (episodes, where ``per_episode``
-    has them), 'final_distance' (``stats`` of their final distances, m) and, given
+    has them), 'final_distance' (``stats`` of their final distances, m), where
+    ``per_episode`` has them 'closest_distance' (``stats`` of the failures' closest
+    distances, m) and 'receding_fraction' ({'failures', 'successes'}: the median of each
+    group's ``receding_fraction``, None for an empty group) and, given
     ``orientation_threshold``, 'pose_failures' (``pose_failure_causes``)}.
     """
     m = per_episode
@@ -300,7 +331,17 @@ def failure_breakdown(per_episode: dict[str, np.ndarray],
         "limit_stopped": int((np.asarray(m["limit_stops"])[failed] > 0).sum()),
         **{k: int(np.asarray(m[k], bool).sum()) for k in ("timed_out", "stalled") if k in m},
         "final_distance": stats(np.asarray(m["final_distance"], np.float64)[failed]),
+        **({} if "closest_distance" not in m else {
+            "closest_distance": stats(np.asarray(m["closest_distance"], np.float64)[failed])}),
+        **({} if "receding_fraction" not in m else {"receding_fraction": {
+            group: _median_or_none(np.asarray(m["receding_fraction"], np.float64)[mask])
+            for group, mask in (("failures", failed), ("successes", success))}}),
     }
+
+
+def _median_or_none(values: np.ndarray) -> float | None:
+    values = values[np.isfinite(values)]
+    return float(np.median(values)) if values.size else None
 
 
 def aggregate(per_episode: dict[str, np.ndarray]) -> dict:

@@ -219,6 +219,13 @@ def failure_lines(f: dict) -> list[str]:
     if f.get("timed_out"):
         lines.append(f"{f['timed_out']} ran out of time without arriving or colliding; "
                      f"{f['stalled']} of them ended at rest (stalled)")
+    closest, receding = f.get("closest_distance"), f.get("receding_fraction")
+    if f["failures"] and closest and receding and receding["failures"] is not None:
+        of_successes = ("" if receding["successes"] is None
+                        else f" (successes: {100 * receding['successes']:.0f}%)")
+        lines.append(f"the failures came within {1e3 * closest['median']:.0f} mm of their "
+                     f"targets (median) and moved away on {100 * receding['failures']:.0f}% "
+                     f"of their steps{of_successes}")
     return lines
 
 
