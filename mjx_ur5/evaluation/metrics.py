@@ -221,17 +221,15 @@ def closest_distance(distance: np.ndarray, steps: np.ndarray) -> np.ndarray:
     """The least of each episode's goal distances ``distance`` (T+1, B) over its samples
     0..steps."""
     d = np.asarray(distance, np.float64)
-    valid = np.arange(d.shape[0])[:, None] <= np.asarray(steps)[None]
-    return np.where(valid, d, np.inf).min(axis=0)
+    return np.where(alive_samples(d.shape[0], steps), d, np.inf).min(axis=0)
 
 
 def receding_fraction(distance: np.ndarray, steps: np.ndarray,
                       tol: float = RECEDING_M) -> np.ndarray:
     """The fraction of each episode's control steps 1..steps in which its goal distance grew
     by more than ``tol``; NaN for an episode of no steps."""
-    d = np.asarray(distance, np.float64)
-    grew = (d[1:] - d[:-1]) > tol
-    valid = np.arange(1, d.shape[0])[:, None] <= np.asarray(steps)[None]
+    grew = np.diff(np.asarray(distance, np.float64), axis=0) > tol
+    valid = alive_samples(grew.shape[0], np.asarray(steps) - 1)   # step t: sample t - 1
     n = valid.sum(axis=0)
     return np.where(n > 0, (grew & valid).sum(axis=0) / np.maximum(n, 1), np.nan)
 
@@ -334,14 +332,9 @@ def failure_breakdown(per_episode: dict[str, np.ndarray],
         **({} if "closest_distance" not in m else {
             "closest_distance": stats(np.asarray(m["closest_distance"], np.float64)[failed])}),
         **({} if "receding_fraction" not in m else {"receding_fraction": {
-            group: _median_or_none(np.asarray(m["receding_fraction"], np.float64)[mask])
+            group: (stats(np.asarray(m["receding_fraction"])[mask]) or {}).get("median")
             for group, mask in (("failures", failed), ("successes", success))}}),
     }
-
-
-def _median_or_none(values: np.ndarray) -> float | None:
-    values = values[np.isfinite(values)]
-    return float(np.median(values)) if values.size else None
 
 
 def aggregate(per_episode: dict[str, np.ndarray]) -> dict:
