@@ -23,6 +23,7 @@ from mjx_ur5.learner.agent import (
     init_learner,
     policy_action,
     polyak,
+    project,
     td_target,
     update,
 )
@@ -52,12 +53,41 @@ def np_actor(params: dict, obs: np.ndarray) -> np.ndarray:
     return np.tanh(_mlp(_dense_layers(params), np.asarray(obs, np.float64)))
 
 
-def np_critics(stacked: dict, obs: np.ndarray, action: np.ndarray) -> np.ndarray:
-    """Q_i(s, a) for each critic of a stacked (num_critics, ...) tree: (num_critics, batch)."""
+def np_critic_outputs(stacked: dict, obs: np.ndarray, action: np.ndarray) -> np.ndarray:
+    """Each critic's last layer for a stacked (num_critics, ...) tree: (num_critics, batch,
+    outputs)."""
     n = jax.tree.leaves(stacked)[0].shape[0]
     x = np.concatenate([obs, action], -1).astype(np.float64)
-    return np.stack([_mlp(_dense_layers(jax.tree.map(lambda leaf, i=i: leaf[i], stacked)), x)[:, 0]
+    return np.stack([_mlp(_dense_layers(jax.tree.map(lambda leaf, i=i: leaf[i], stacked)), x)
                      for i in range(n)])
+
+
+def np_critics(stacked: dict, obs: np.ndarray, action: np.ndarray) -> np.ndarray:
+    """Q_i(s, a) for each critic of a stacked (num_critics, ...) tree: (num_critics, batch)."""
+    return np_critic_outputs(stacked, obs, action)[..., 0]
+
+
+def np_softmax(logits: np.ndarray) -> np.ndarray:
+    e = np.exp(logits - logits.max(-1, keepdims=True))
+    return e / e.sum(-1, keepdims=True)
+
+
+def np_project(reward, bootstrap, probs, v_min: float, v_max: float) -> np.ndarray:
+    """C51's projection as Bellemare et al. (2017, Algorithm 1) write it, row by row: each
+    shifted atom's mass goes to the atoms at floor and ceil of its index, by distance."""
+    n = probs.shape[-1]
+    z, dz = np.linspace(v_min, v_max, n), (v_max - v_min) / (n - 1)
+    m = np.zeros(probs.shape, np.float64)
+    for j in range(len(reward)):
+        for k in range(n):
+            b = (np.clip(reward[j] + bootstrap[j] * z[k], v_min, v_max) - v_min) / dz
+            low, up = int(np.floor(b)), int(np.ceil(b))
+            if low == up:
+                m[j, low] += probs[j, k]
+            else:
+                m[j, low] += probs[j, k] * (up - b)
+                m[j, up] += probs[j, k] * (b - low)
+    return m
 
 
 def _batch(seed: int, n: int = BATCH, obs: int = OBS, act: int = ACT) -> Transition:
@@ -194,6 +224,80 @@ def test_critic_loss_is_half_mean_of_summed_squared_errors(algo):
     np.testing.assert_allclose(q, q_ref, rtol=1e-5, atol=1e-6)
     expected = 0.5 * ((np.asarray(target)[None] - q_ref) ** 2).sum(0).mean()
     np.testing.assert_allclose(float(loss), expected, rtol=1e-5)
+
+
+# --- the distributional critic -----------------------------------------------------------
+DIST = {"critic_atoms": 11, "critic_v_min": -2.0, "critic_v_max": 3.0}
+
+
+def test_projection_is_c51s():
+    """The projection against the paper's loop: shifted atoms inside, between and past the
+    support, terminal rows (bootstrap 0: all mass at the reward); each row's mass is 1 and,
+    where nothing is clipped, its mean is r + bootstrap * E[Z]."""
+    cfg = LearnerConfig(**TINY, **DIST)
+    rng = np.random.default_rng(11)
+    n = 64
+    reward = rng.uniform(-3.0, 4.0, n)       # some rows shift past either end of the support
+    bootstrap = rng.choice([0.0, 0.5, 0.9, 0.95], n)
+    probs = np_softmax(rng.normal(size=(n, 11)) * 2.0)
+    reward[:4], bootstrap[:4] = [0.5, -2.0, 3.0, 0.25], 0.0    # on an atom, the ends, between
+    got = np.asarray(project(cfg, jnp.asarray(reward, jnp.float32),
+                             jnp.asarray(bootstrap, jnp.float32), jnp.asarray(probs, jnp.float32)))
+    np.testing.assert_allclose(got, np_project(reward, bootstrap, probs, -2.0, 3.0), atol=2e-6)
+    np.testing.assert_allclose(got.sum(-1), 1.0, atol=1e-5)
+    np.testing.assert_allclose(got[0], np.eye(11)[5], atol=1e-6)      # 0.5 is atom 5
+    np.testing.assert_allclose(got[1], np.eye(11)[0], atol=1e-6)
+    np.testing.assert_allclose(got[2], np.eye(11)[10], atol=1e-6)
+    np.testing.assert_allclose(got[3, 4:6], [0.5, 0.5], atol=1e-6)   # halfway from 0 to 0.5
+    z = np.linspace(-2.0, 3.0, 11)
+    shifted = reward[:, None] + bootstrap[:, None] * z
+    inside = (shifted.min(-1) >= -2.0) & (shifted.max(-1) <= 3.0)
+    assert inside.sum() >= 5 and (~inside).sum() >= 5
+    np.testing.assert_allclose((got * z).sum(-1)[inside],
+                               (reward + bootstrap * (probs * z).sum(-1))[inside], atol=1e-5)
+
+
+def test_distributional_target_is_the_lower_critics_projected_distribution():
+    """TD3 with a distributional critic: per row, the target critic of lower mean at (s', a')
+    gives the distribution that is shifted by r + gamma * discount z and projected."""
+    cfg = LearnerConfig(algo="td3", target_noise=0.0, gamma=0.9, **TINY, **DIST)
+    state, batch = _state(cfg), _batch(12)
+    next_action = np_actor(state.target_actor_params, batch.next_obs)
+    logits = np_critic_outputs(state.target_critic_params, np.asarray(batch.next_obs),
+                               next_action)
+    assert logits.shape == (2, BATCH, 11)
+    probs = np_softmax(logits)
+    means = (probs * np.linspace(-2.0, 3.0, 11)).sum(-1)
+    lower = means.argmin(0)
+    assert 0 < lower.mean() < 1  # the rows choose both critics
+    want = np_project(np.asarray(batch.reward), 0.9 * np.asarray(batch.discount),
+                      probs[lower, np.arange(BATCH)], -2.0, 3.0)
+    y = td_target(cfg, state, batch, jax.random.PRNGKey(3))
+    assert y.shape == (BATCH, 11)
+    np.testing.assert_allclose(y, want, atol=2e-5)
+
+
+def test_distributional_losses_are_cross_entropy_and_the_first_critics_mean():
+    cfg = LearnerConfig(algo="td3", **TINY, **DIST)
+    state, batch = _state(cfg), _batch(13)
+    target = np_softmax(np.random.default_rng(14).normal(size=(BATCH, 11)))
+    loss, q = critic_loss(state.critic_params, cfg, batch, jnp.asarray(target, jnp.float32))
+    logits = np_critic_outputs(state.critic_params, np.asarray(batch.obs),
+                               np.asarray(batch.action))
+    log_p = np.log(np_softmax(logits))
+    z = np.linspace(-2.0, 3.0, 11)
+    np.testing.assert_allclose(float(loss), -(target[None] * log_p).sum(-1).sum(0).mean(),
+                               rtol=1e-5)
+    np.testing.assert_allclose(q, (np.exp(log_p) * z).sum(-1), rtol=1e-5, atol=1e-6)
+    a_loss = actor_loss(state.actor_params, cfg, state.critic_params, batch.obs, ACT)
+    action = np_actor(state.actor_params, batch.obs)
+    first = np_softmax(np_critic_outputs(state.critic_params, np.asarray(batch.obs), action)[0])
+    np.testing.assert_allclose(float(a_loss), -(first * z).sum(-1).mean(), rtol=1e-5)
+    for bad in ({"critic_atoms": 1}, {"critic_atoms": -2}, {"critic_atoms": 2.5}):
+        with pytest.raises(ValueError, match="critic_atoms"):
+            LearnerConfig(**bad)
+    with pytest.raises(ValueError, match="critic_v_min"):
+        LearnerConfig(critic_atoms=11, critic_v_min=1.0, critic_v_max=1.0)
 
 
 def test_actor_loss_is_minus_mean_q1_of_the_policy_action():
@@ -446,13 +550,19 @@ def _chain(key: jax.Array, n: int):
     return data, probe, 0.8 * probe_c[:, None]
 
 
-@pytest.mark.parametrize("algo", ["ddpg", "td3"])
-@pytest.mark.parametrize("task", [_bandit, _chain], ids=["bandit", "chain"])
-def test_learner_solves_probe_task(algo, task):
+PROBES = [(algo, task, {}) for algo in ("ddpg", "td3") for task in (_bandit, _chain)] + [
+    # The chain's returns lie in [-3.24, 0]; its value is learnt only through the projection.
+    ("td3", _chain, {"critic_atoms": 51, "critic_v_min": -4.0, "critic_v_max": 1.0})]
+
+
+@pytest.mark.parametrize("algo, task, extra", PROBES,
+                         ids=["ddpg-bandit", "ddpg-chain", "td3-bandit", "td3-chain",
+                              "td3-distributional-chain"])
+def test_learner_solves_probe_task(algo, task, extra):
     data, probe, best = task(jax.random.PRNGKey(0), 2048)
     obs_size, action_size = data.obs.shape[1], data.action.shape[1]
     cfg = LearnerConfig(algo=algo, actor_hidden=(64, 64), critic_hidden=(64, 64),
-                        actor_lr=1e-3, critic_lr=1e-3, gamma=0.9, tau=0.05)
+                        actor_lr=1e-3, critic_lr=1e-3, gamma=0.9, tau=0.05, **extra)
     buffer = ReplayBuffer.create(8192, obs_size, action_size).add(data)
     normalizer = Normalizer.create(obs_size).update(data.obs)
     state = init_learner(jax.random.PRNGKey(1), cfg, obs_size, action_size)

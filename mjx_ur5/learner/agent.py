@@ -8,6 +8,14 @@ of 1. With ``n`` critics Q_1..Q_n, target networks phi', Q'_i:
   L   = 1/2 * mean_j sum_i (y_j - Q_i(s_j, a_j))^2                          (l.12)
   J   = mean_j Q_1(s_j, phi(s_j))  ascended every ``policy_delay`` updates    (l.14)
   eta' <- tau eta + (1 - tau) eta',  xi' <- tau xi + (1 - tau) xi'          (l.16-17)
+
+With ``critic_atoms`` N > 0 each critic is distributional instead (C51, Bellemare et al. 2017,
+as in FastTD3): it outputs a categorical distribution p_i(s, a) over N atoms z_k spaced evenly
+on [v_min, v_max], and Q_i is its mean sum_k p_ik z_k. The target is the distribution of the
+critic with the lower mean at (s', a'), shifted to r + gamma * discount * z_k and projected
+back onto the atoms (each shifted atom's mass split between its two nearest atoms, linearly
+in distance; values past the ends go to the end atoms); L is the cross-entropy
+-mean_j sum_i sum_k m_jk log p_ik(s_j, a_j), and J ascends the mean of the first critic.
 """
 
 from __future__ import annotations
@@ -77,6 +85,19 @@ class LearnerConfig:
     there; 0: constant rates."""
     lr_final_fraction: float = 0.1
     """With lr_decay_updates: the fraction of each learning rate left at the decay's end."""
+    critic_atoms: int = 0
+    """0: each critic outputs Q(s, a) and learns by squared error (Algorithm 1); N >= 2: each
+    critic is distributional (C51): a categorical distribution of the return over N atoms
+    spaced evenly on [critic_v_min, critic_v_max], learnt by cross-entropy against the
+    projected target distribution, Q being its mean (FastTD3 uses 101)."""
+    critic_v_min: float = -3.0
+    """Lowest atom of a distributional critic. The reach task's discounted returns lie inside
+    the defaults: the discounted progress terms (eq. 2) telescope to within the largest
+    tool-to-target distance (under 2 m) either way, the arrival bonus (1) is paid once, and
+    the penalties of eqs. 3 and 5 cost at most 0.025 a step, 0.5 over any discounted horizon
+    at gamma 0.95."""
+    critic_v_max: float = 3.0
+    """Highest atom of a distributional critic."""
 
     def __post_init__(self) -> None:
         if self.algo not in ALGOS:
@@ -108,6 +129,13 @@ class LearnerConfig:
         if not 0.0 < self.lr_final_fraction <= 1.0:
             raise ValueError(f"lr_final_fraction must lie in (0, 1], got "
                              f"{self.lr_final_fraction}")
+        if not isinstance(self.critic_atoms, int) or self.critic_atoms < 0 or \
+                self.critic_atoms == 1:
+            raise ValueError(f"critic_atoms must be 0 (a scalar critic) or an integer >= 2, "
+                             f"got {self.critic_atoms!r}")
+        if not self.critic_v_min < self.critic_v_max:
+            raise ValueError(f"critic_v_min must be below critic_v_max, got "
+                             f"{self.critic_v_min} and {self.critic_v_max}")
 
     @property
     def num_critics(self) -> int:
@@ -120,6 +148,10 @@ class LearnerConfig:
     @property
     def smoothing(self) -> bool:
         return self.algo == "td3"
+
+    @property
+    def distributional(self) -> bool:
+        return self.critic_atoms > 0
 
 
 @flax.struct.dataclass
@@ -137,7 +169,7 @@ class LearnerState:
 
 def _networks(cfg: LearnerConfig, action_size: int) -> tuple[Actor, Critic]:
     return (Actor(action_size, tuple(cfg.actor_hidden), cfg.actor_final_init),
-            Critic(tuple(cfg.critic_hidden)))
+            Critic(tuple(cfg.critic_hidden), cfg.critic_atoms))
 
 
 def _optimizer(lr: float, max_grad_norm: float, decay_steps: int = 0,
@@ -196,31 +228,74 @@ def policy_fn(cfg: LearnerConfig, actor_params: dict, normalizer: Normalizer,
     return lambda obs: policy_action(cfg, actor_params, normalizer.apply(obs), action_size)
 
 
-def q_values(cfg: LearnerConfig, critic_params: dict, obs: jnp.ndarray,
-             action: jnp.ndarray) -> jnp.ndarray:
-    """Q_i(s, a) of every critic: (num_critics, batch)."""
+def critic_outputs(cfg: LearnerConfig, critic_params: dict, obs: jnp.ndarray,
+                   action: jnp.ndarray) -> jnp.ndarray:
+    """Every critic's output: Q_i(s, a) (num_critics, batch), or with ``critic_atoms`` the
+    logits of each return distribution (num_critics, batch, atoms)."""
     _, critic = _networks(cfg, action.shape[-1])
     return jax.vmap(lambda p: critic.apply(p, obs, action))(critic_params)
 
 
+def atoms(cfg: LearnerConfig) -> jnp.ndarray:
+    """The support z_1..z_N of a distributional critic: (critic_atoms,)."""
+    return jnp.linspace(cfg.critic_v_min, cfg.critic_v_max, cfg.critic_atoms)
+
+
+def _means(cfg: LearnerConfig, logits: jnp.ndarray) -> jnp.ndarray:
+    return (jax.nn.softmax(logits, axis=-1) * atoms(cfg)).sum(-1)
+
+
+def q_values(cfg: LearnerConfig, critic_params: dict, obs: jnp.ndarray,
+             action: jnp.ndarray) -> jnp.ndarray:
+    """Q_i(s, a) of every critic (a distributional critic's mean): (num_critics, batch)."""
+    out = critic_outputs(cfg, critic_params, obs, action)
+    return _means(cfg, out) if cfg.distributional else out
+
+
+def project(cfg: LearnerConfig, reward: jnp.ndarray, bootstrap: jnp.ndarray,
+            probs: jnp.ndarray) -> jnp.ndarray:
+    """C51's projection of the distribution of r + bootstrap * Z onto the atoms, where Z takes
+    atom z_k with probability ``probs[:, k]``: z'_k = clip(r + bootstrap z_k, v_min, v_max)
+    gives atom z_i the mass sum_k probs_k max(0, 1 - |z'_k - z_i| / dz), so each z'_k's mass
+    splits between its two neighbouring atoms in proportion to nearness. (batch, atoms)."""
+    z = atoms(cfg)
+    dz = (cfg.critic_v_max - cfg.critic_v_min) / (cfg.critic_atoms - 1)
+    shifted = jnp.clip(reward[:, None] + bootstrap[:, None] * z, cfg.critic_v_min,
+                       cfg.critic_v_max)                                    # (batch, k)
+    share = jnp.clip(1.0 - jnp.abs(shifted[:, None, :] - z[:, None]) / dz, 0.0, 1.0)
+    return jnp.einsum("bik,bk->bi", share, probs)
+
+
 def td_target(cfg: LearnerConfig, state: LearnerState, batch: Transition,
               key: jax.Array) -> jnp.ndarray:
-    """y = r + gamma * discount * min_i Q'_i(s', a') with TD3 smoothing when enabled: (batch,)."""
+    """y = r + gamma * discount * min_i Q'_i(s', a') with TD3 smoothing when enabled: (batch,).
+    A distributional critic's target is the projected distribution of r + gamma * discount * Z
+    for the target critic of lower mean, row by row: (batch, atoms)."""
     action_size = batch.action.shape[-1]
     next_action = policy_action(cfg, state.target_actor_params, batch.next_obs, action_size)
     if cfg.smoothing:
         noise = cfg.target_noise * jax.random.normal(key, next_action.shape)
         noise = jnp.clip(noise, -cfg.target_noise_clip, cfg.target_noise_clip)
         next_action = jnp.clip(next_action + noise, -1.0, 1.0)
-    next_q = q_values(cfg, state.target_critic_params, batch.next_obs, next_action).min(0)
-    return batch.reward + cfg.gamma * batch.discount * next_q
+    out = critic_outputs(cfg, state.target_critic_params, batch.next_obs, next_action)
+    bootstrap = cfg.gamma * batch.discount
+    if not cfg.distributional:
+        return batch.reward + bootstrap * out.min(0)
+    lower = jnp.argmin(_means(cfg, out), axis=0)                            # (batch,)
+    probs = jax.nn.softmax(jnp.take_along_axis(out, lower[None, :, None], axis=0)[0], axis=-1)
+    return project(cfg, batch.reward, bootstrap, probs)
 
 
 def critic_loss(critic_params: dict, cfg: LearnerConfig, batch: Transition,
                 target: jnp.ndarray) -> tuple[jnp.ndarray, jnp.ndarray]:
-    """1/2 mean_j sum_i (y_j - Q_i(s_j, a_j))^2, and the Q values (num_critics, batch)."""
-    q = q_values(cfg, critic_params, batch.obs, batch.action)
-    return 0.5 * ((q - target[None]) ** 2).sum(0).mean(), q
+    """1/2 mean_j sum_i (y_j - Q_i(s_j, a_j))^2 (a distributional critic's: the cross-entropy
+    -mean_j sum_i sum_k m_jk log p_ik(s_j, a_j) against the target distributions m), and the
+    Q values (num_critics, batch)."""
+    out = critic_outputs(cfg, critic_params, batch.obs, batch.action)
+    if cfg.distributional:
+        log_p = jax.nn.log_softmax(out, axis=-1)
+        return -(target[None] * log_p).sum(-1).sum(0).mean(), _means(cfg, out)
+    return 0.5 * ((out - target[None]) ** 2).sum(0).mean(), out
 
 
 def actor_loss(actor_params: dict, cfg: LearnerConfig, critic_params: dict,

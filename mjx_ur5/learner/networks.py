@@ -39,13 +39,18 @@ def _symmetric_uniform(scale: float):
 
 
 class Critic(nn.Module):
-    """Q(s, a | xi): state and action in -> dense ReLU layers -> one linear Q value."""
+    """Q(s, a | xi): state and action in -> dense ReLU layers -> one linear Q value, or with
+    ``atoms`` > 0 the logits of a categorical distribution of the return over that many atoms."""
 
     hidden: Sequence[int] = (256, 256, 256)
+    atoms: int = 0
 
     @nn.compact
-    def __call__(self, obs: jnp.ndarray, action: jnp.ndarray) -> jnp.ndarray:  # -> (...,)
+    def __call__(self, obs: jnp.ndarray, action: jnp.ndarray) -> jnp.ndarray:
+        # -> (...,), or (..., atoms) logits
         x = jnp.concatenate([obs, action], axis=-1)
         for width in self.hidden:
             x = nn.relu(nn.Dense(width)(x))
+        if self.atoms:
+            return nn.Dense(self.atoms)(x)
         return nn.Dense(1)(x)[..., 0]
