@@ -241,15 +241,16 @@ def atoms(cfg: LearnerConfig) -> jnp.ndarray:
     return jnp.linspace(cfg.critic_v_min, cfg.critic_v_max, cfg.critic_atoms)
 
 
-def _means(cfg: LearnerConfig, logits: jnp.ndarray) -> jnp.ndarray:
-    return (jax.nn.softmax(logits, axis=-1) * atoms(cfg)).sum(-1)
+def _mean(cfg: LearnerConfig, probs: jnp.ndarray) -> jnp.ndarray:
+    """The mean of distributions over the atoms (..., atoms) -> (...)."""
+    return (probs * atoms(cfg)).sum(-1)
 
 
 def q_values(cfg: LearnerConfig, critic_params: dict, obs: jnp.ndarray,
              action: jnp.ndarray) -> jnp.ndarray:
     """Q_i(s, a) of every critic (a distributional critic's mean): (num_critics, batch)."""
     out = critic_outputs(cfg, critic_params, obs, action)
-    return _means(cfg, out) if cfg.distributional else out
+    return _mean(cfg, jax.nn.softmax(out, axis=-1)) if cfg.distributional else out
 
 
 def project(cfg: LearnerConfig, reward: jnp.ndarray, bootstrap: jnp.ndarray,
@@ -281,9 +282,10 @@ def td_target(cfg: LearnerConfig, state: LearnerState, batch: Transition,
     bootstrap = cfg.gamma * batch.discount
     if not cfg.distributional:
         return batch.reward + bootstrap * out.min(0)
-    lower = jnp.argmin(_means(cfg, out), axis=0)                            # (batch,)
-    probs = jax.nn.softmax(jnp.take_along_axis(out, lower[None, :, None], axis=0)[0], axis=-1)
-    return project(cfg, batch.reward, bootstrap, probs)
+    probs = jax.nn.softmax(out, axis=-1)                       # (num_critics, batch, atoms)
+    lower = jnp.argmin(_mean(cfg, probs), axis=0)                          # (batch,)
+    return project(cfg, batch.reward, bootstrap,
+                   jnp.take_along_axis(probs, lower[None, :, None], axis=0)[0])
 
 
 def critic_loss(critic_params: dict, cfg: LearnerConfig, batch: Transition,
@@ -294,7 +296,7 @@ def critic_loss(critic_params: dict, cfg: LearnerConfig, batch: Transition,
     out = critic_outputs(cfg, critic_params, batch.obs, batch.action)
     if cfg.distributional:
         log_p = jax.nn.log_softmax(out, axis=-1)
-        return -(target[None] * log_p).sum(-1).sum(0).mean(), _means(cfg, out)
+        return -(target[None] * log_p).sum(-1).sum(0).mean(), _mean(cfg, jnp.exp(log_p))
     return 0.5 * ((out - target[None]) ** 2).sum(0).mean(), out
 
 
