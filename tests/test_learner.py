@@ -228,6 +228,8 @@ def test_critic_loss_is_half_mean_of_summed_squared_errors(algo):
 
 # --- the distributional critic -----------------------------------------------------------
 DIST = {"critic_atoms": 11, "critic_v_min": -2.0, "critic_v_max": 3.0}
+V_MIN, V_MAX = DIST["critic_v_min"], DIST["critic_v_max"]
+ATOMS = np.linspace(V_MIN, V_MAX, DIST["critic_atoms"])  # the support the learner builds
 
 
 def test_projection_is_c51s():
@@ -240,18 +242,18 @@ def test_projection_is_c51s():
     reward = rng.uniform(-3.0, 4.0, n)       # some rows shift past either end of the support
     bootstrap = rng.choice([0.0, 0.5, 0.9, 0.95], n)
     probs = np_softmax(rng.normal(size=(n, 11)) * 2.0)
-    reward[:4], bootstrap[:4] = [0.5, -2.0, 3.0, 0.25], 0.0    # on an atom, the ends, between
+    reward[:4], bootstrap[:4] = [0.5, V_MIN, V_MAX, 0.25], 0.0    # on an atom, the ends, between
     got = np.asarray(project(cfg, jnp.asarray(reward, jnp.float32),
                              jnp.asarray(bootstrap, jnp.float32), jnp.asarray(probs, jnp.float32)))
-    np.testing.assert_allclose(got, np_project(reward, bootstrap, probs, -2.0, 3.0), atol=2e-6)
+    np.testing.assert_allclose(got, np_project(reward, bootstrap, probs, V_MIN, V_MAX), atol=2e-6)
     np.testing.assert_allclose(got.sum(-1), 1.0, atol=1e-5)
     np.testing.assert_allclose(got[0], np.eye(11)[5], atol=1e-6)      # 0.5 is atom 5
     np.testing.assert_allclose(got[1], np.eye(11)[0], atol=1e-6)
     np.testing.assert_allclose(got[2], np.eye(11)[10], atol=1e-6)
     np.testing.assert_allclose(got[3, 4:6], [0.5, 0.5], atol=1e-6)   # halfway from 0 to 0.5
-    z = np.linspace(-2.0, 3.0, 11)
+    z = ATOMS
     shifted = reward[:, None] + bootstrap[:, None] * z
-    inside = (shifted.min(-1) >= -2.0) & (shifted.max(-1) <= 3.0)
+    inside = (shifted.min(-1) >= V_MIN) & (shifted.max(-1) <= V_MAX)
     assert inside.sum() >= 5 and (~inside).sum() >= 5
     np.testing.assert_allclose((got * z).sum(-1)[inside],
                                (reward + bootstrap * (probs * z).sum(-1))[inside], atol=1e-5)
@@ -267,11 +269,11 @@ def test_distributional_target_is_the_lower_critics_projected_distribution():
                                next_action)
     assert logits.shape == (2, BATCH, 11)
     probs = np_softmax(logits)
-    means = (probs * np.linspace(-2.0, 3.0, 11)).sum(-1)
+    means = (probs * ATOMS).sum(-1)
     lower = means.argmin(0)
     assert 0 < lower.mean() < 1  # the rows choose both critics
     want = np_project(np.asarray(batch.reward), 0.9 * np.asarray(batch.discount),
-                      probs[lower, np.arange(BATCH)], -2.0, 3.0)
+                      probs[lower, np.arange(BATCH)], V_MIN, V_MAX)
     y = td_target(cfg, state, batch, jax.random.PRNGKey(3))
     assert y.shape == (BATCH, 11)
     np.testing.assert_allclose(y, want, atol=2e-5)
@@ -285,7 +287,7 @@ def test_distributional_losses_are_cross_entropy_and_the_first_critics_mean():
     logits = np_critic_outputs(state.critic_params, np.asarray(batch.obs),
                                np.asarray(batch.action))
     log_p = np.log(np_softmax(logits))
-    z = np.linspace(-2.0, 3.0, 11)
+    z = ATOMS
     np.testing.assert_allclose(float(loss), -(target[None] * log_p).sum(-1).sum(0).mean(),
                                rtol=1e-5)
     np.testing.assert_allclose(q, (np.exp(log_p) * z).sum(-1), rtol=1e-5, atol=1e-6)
