@@ -30,6 +30,7 @@ from mjx_ur5.env import (
     make_env,
     target_set_keys,
 )
+from mjx_ur5.env.reach import observation_size
 from mjx_ur5.env.success import success_flags
 
 
@@ -93,6 +94,46 @@ def test_observation_and_orientation_match_c_mujoco(random_rollout):
         np.testing.assert_allclose(o[OBS_SLICES["wrist_2_position"]], wrist_2, atol=1e-5)
         np.testing.assert_allclose(o[16], np.linalg.norm(goal - ee), atol=1e-5)
         np.testing.assert_allclose(err, np.linalg.norm(z - [0.0, 0.0, -1.0]), atol=1e-5)
+
+
+def test_observed_servo_state_is_the_targets_lag_and_c_mujocos_velocities():
+    """With ``observe_servo`` the paper's 17 values are followed by the servo targets minus
+    the actuated angles and the actuated velocities: zero at a reset, the rate-limited target
+    that servo_target's rule gives for the action (worked out here) after a step, and the
+    velocities C MuJoCo's own mj_step reaches from the same state and controls. The
+    observation reads the physics' state alike for both step codes; the serial-chain one
+    compiles in a fraction of mjx.step's time."""
+    import mujoco
+    env, plain = make_env(observe_servo=True, physics="chain"), make_env(physics="chain")
+    n = len(env.cfg.actuated_joints)
+    assert env.observation_size == OBS_SIZE + 2 * n == observation_size(env.cfg) == 25
+    keys = jax.random.split(jax.random.PRNGKey(5), 4)
+    states, base = jax.jit(jax.vmap(env.reset))(keys), jax.jit(jax.vmap(plain.reset))(keys)
+    np.testing.assert_array_equal(states.obs[:, :OBS_SIZE], base.obs)
+    np.testing.assert_array_equal(states.obs[:, OBS_SIZE:], 0.0)
+    actions = jax.random.uniform(jax.random.PRNGKey(6), (4, n), minval=-1.0, maxval=1.0)
+    new = jax.jit(jax.vmap(env.step))(states, actions)
+    np.testing.assert_array_equal(new.obs[:, :OBS_SIZE],
+                                  jax.jit(jax.vmap(plain.step))(base, actions).obs)
+    act = env.actuated_qpos_index
+    q0 = np.asarray(states.pipeline_state.qpos)[:, act]
+    low, high = bounds32(env.cfg)
+    goal = low + (np.asarray(actions) + 1.0) * 0.5 * (high - low)
+    step = env.cfg.max_joint_speed * env.cfg.control_dt
+    target = q0 + np.clip(goal - q0, -step, step)
+    q1 = np.asarray(new.pipeline_state.qpos)[:, act]
+    np.testing.assert_allclose(new.obs[:, OBS_SIZE:OBS_SIZE + n], target - q1, atol=1e-5)
+    model = env.mj_model
+    data = mujoco.MjData(model)
+    for i in range(len(keys)):
+        data.qpos[:] = np.asarray(states.pipeline_state.qpos[i], np.float64)
+        data.qvel[:] = 0.0
+        data.ctrl[:] = np.asarray(new.pipeline_state.ctrl[i], np.float64)
+        for _ in range(env.cfg.physics_substeps):
+            mujoco.mj_step(model, data)
+        velocity = data.qvel[[model.jnt_dofadr[model.joint(j).id] for j in env.cfg.actuated_joints]]
+        assert np.abs(velocity).max() > 0.1  # the servos are moving the arm
+        np.testing.assert_allclose(new.obs[i, OBS_SIZE + n:], velocity, rtol=1e-3, atol=1e-3)
 
 
 def test_a_scene_off_the_dh_chain_falls_back_to_mjx_kinematics(tmp_path):

@@ -111,6 +111,12 @@ def test_servo_gain_scale_changes_the_servos_only():
         UR5ReachEnv(servo_gain_scale=0.0)
 
 
+def test_the_servo_observation_is_refused_with_its_reason():
+    """The Gymnasium env gives the paper's 17 values; a config asking for more says so."""
+    with pytest.raises(ValueError, match="observe_servo"):
+        UR5ReachEnv({"observe_servo": True})
+
+
 def _gl_available() -> bool:
     try:
         import mujoco

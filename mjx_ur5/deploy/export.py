@@ -95,6 +95,9 @@ def export(policy: CheckpointPolicy, out: str | Path,
     (``export_seconds``, with the time taken here added).
     """
     t0 = time.perf_counter()
+    if policy.config.env.observe_servo:
+        raise ValueError(f"{policy.path} observes the servos (observe_servo); export covers "
+                         "the paper's 17 observation values only")
     if observation_size(policy.config.env) != OBS_SIZE:
         raise ValueError(f"{policy.path} was trained on the obstacle scene "
                          f"{policy.config.env.scene!r}; export covers the free-space task only")

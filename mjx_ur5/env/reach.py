@@ -16,7 +16,9 @@ Obstacle scenes (geoms named ``obstacle*``; docs/task.md, "Obstacle scenes") add
 the observation goes on with 8 values per obstacle (``obstacles.observe``: centre, half
 sizes, cos and sin of yaw), with ``EnvConfig.observe_clearance`` the clearance of each arm
 capsule to each obstacle (``obstacles.observe_clearance``), and with
-``EnvConfig.observe_goal_pose`` the goal's IK pose minus the actuated angles;
+``EnvConfig.observe_goal_pose`` the goal's IK pose minus the actuated angles (and in any
+scene, with ``EnvConfig.observe_servo``, the servo targets minus the actuated angles and
+the actuated joints' velocities);
 ``info['obstacles']`` holds the episode's boxes (K, 7), the arm's clearance to them and to
 the table is checked after every physics substep, a collision (clearance below
 ``collision_margin``) ends the episode as a failure with a fifth reward term r_c
@@ -463,15 +465,17 @@ class UR5Reach(Env):
         return data, (below | above).sum().astype(jnp.float32)
 
     def _observe(self, data: mjx.Data, info: dict) -> jax.Array:
-        if not self.has_obstacles:
-            return self._obs(data)
-        parts = [self._obs(data), obstacles.observe(info["obstacles"])]
-        if self.cfg.observe_clearance:
-            parts.append(obstacles.observe_clearance(self.arm_geometry, data.qpos,
-                                                     info["obstacles"], self.cfg.clearance_cap))
-        if self.cfg.observe_goal_pose:
-            parts.append(info["goal_q"] - self.joint_angles(data))
-        return jnp.concatenate(parts)
+        parts = [self._obs(data)]
+        if self.has_obstacles:
+            parts.append(obstacles.observe(info["obstacles"]))
+            if self.cfg.observe_clearance:
+                parts.append(obstacles.observe_clearance(
+                    self.arm_geometry, data.qpos, info["obstacles"], self.cfg.clearance_cap))
+            if self.cfg.observe_goal_pose:
+                parts.append(info["goal_q"] - self.joint_angles(data))
+        if self.cfg.observe_servo:
+            parts += [info["joint_target"] - self.joint_angles(data), data.qvel[self._v_index]]
+        return parts[0] if len(parts) == 1 else jnp.concatenate(parts)
 
     def _obs(self, data: mjx.Data) -> jax.Array:
         goal = self.target(data)
@@ -515,13 +519,16 @@ def _observation_size(cfg: EnvConfig, scene_obstacles: obstacles.SceneObstacles,
         size += num_capsules * scene_obstacles.count
     if scene_obstacles.any and cfg.observe_goal_pose:
         size += len(cfg.actuated_joints)
+    if cfg.observe_servo:
+        size += 2 * len(cfg.actuated_joints)
     return size
 
 
 def observation_size(cfg: EnvConfig) -> int:
     """Length of the observation of the env ``cfg`` builds: 17, plus 8 per obstacle, plus
     with ``observe_clearance`` one per arm capsule and obstacle, plus with
-    ``observe_goal_pose`` one per actuated joint."""
+    ``observe_goal_pose`` one per actuated joint, plus with ``observe_servo`` two per
+    actuated joint."""
     model = mujoco.MjModel.from_xml_path(str(scene_path(cfg)))
     scene_obstacles = obstacles.SceneObstacles.from_model(model)
     capsules = len(obstacles.ArmGeometry.from_model(model).capsule_names) \

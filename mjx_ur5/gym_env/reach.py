@@ -110,6 +110,10 @@ class UR5ReachEnv(gymnasium.Env):
             raise ValueError(f"servo_gain_scale must be > 0, got {servo_gain_scale}")
         self.render_mode = render_mode
         self.metadata = {**self.metadata, "render_fps": round(1.0 / cfg.control_dt)}
+        if cfg.observe_servo:
+            raise ValueError("the Gymnasium env gives the paper's 17 observation values, not "
+                             "observe_servo's 8 more (train and evaluate it with train.py and "
+                             "eval.py)")
         if observation_size(cfg) != OBS_SIZE:
             raise ValueError(f"scene {cfg.scene!r} has obstacles; the Gymnasium env covers the "
                              "free-space task only (train and evaluate obstacle scenes with "
