@@ -23,15 +23,16 @@ from mjx_ur5.learner import LearnerConfig, Normalizer, init_learner
 STEP = 64
 
 
-def _run_dir(tmp_path, action_mode="absolute", normalize=True):
-    """A run directory with one checkpoint of random networks and a non-trivial normaliser."""
-    cfg = RunConfig(env=EnvConfig(action_mode=action_mode),
+def _run_dir(tmp_path, action_mode="absolute", normalize=True, obs_size=OBS_SIZE):
+    """A run directory with one checkpoint of random networks and a non-trivial normaliser
+    (``obs_size`` 25: a policy that observes the servos)."""
+    cfg = RunConfig(env=EnvConfig(action_mode=action_mode, observe_servo=obs_size > OBS_SIZE),
                     learner=LearnerConfig(actor_hidden=(32, 24), critic_hidden=(8,)),
                     train=TrainConfig(normalize_observations=normalize))
-    learner = init_learner(jax.random.PRNGKey(3), cfg.learner, OBS_SIZE, 4)
+    learner = init_learner(jax.random.PRNGKey(3), cfg.learner, obs_size, 4)
     rng = np.random.default_rng(0)
-    norm = Normalizer(mean=rng.normal(0, 0.5, OBS_SIZE).astype(np.float32),
-                      var=rng.uniform(0.01, 2.0, OBS_SIZE).astype(np.float32),
+    norm = Normalizer(mean=rng.normal(0, 0.5, obs_size).astype(np.float32),
+                      var=rng.uniform(0.01, 2.0, obs_size).astype(np.float32),
                       count=np.float32(1000.0), enabled=normalize)
     run = tmp_path / "run"
     ckpt = Checkpointer(run)
@@ -87,6 +88,21 @@ def test_a_policy_without_normaliser_exports_too(tmp_path):
     for backend in ("numpy", "onnx"):
         np.testing.assert_allclose(Policy.load(out, backend)(obs), want, atol=1e-5, rtol=0)
     assert Policy.load(out).meta["action"]["mode"] == "delta"
+
+
+def test_a_policy_observing_the_servos_exports_its_25_values(tmp_path):
+    run = _run_dir(tmp_path, obs_size=OBS_SIZE + 8)
+    out = tmp_path / "export"
+    assert export_main(["--checkpoint", str(run), "--out", str(out)], log=lambda s: None) == 0
+    act, params = checkpoint_actor(load_policy(run, log=lambda s: None))
+    obs = np.random.default_rng(5).normal(size=(50, OBS_SIZE + 8)).astype(np.float32)
+    want = np.asarray(jax.jit(act)(params, obs))
+    for backend in ("numpy", "onnx"):
+        np.testing.assert_allclose(Policy.load(out, backend)(obs), want, atol=1e-5, rtol=0)
+    meta = Policy.load(out).meta["observation"]
+    assert meta["size"] == 25
+    assert meta["layout"]["servo_target_minus_angles"] == [17, 21]
+    assert meta["layout"]["joint_velocities"] == [21, 25]
 
 
 def test_files_and_description(exported):

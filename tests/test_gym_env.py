@@ -54,9 +54,10 @@ def test_resets_are_the_mjx_envs_held_out_episodes():
             np.testing.assert_allclose(obs, state.obs, atol=1e-6)
 
 
-@pytest.mark.parametrize("mode", ["absolute", "delta"])
-def test_observations_and_rewards_match_the_mjx_env_over_an_episode(mode):
-    mjx_env = make_env(action_mode=mode)
+@pytest.mark.parametrize("mode, servo", [("absolute", False), ("delta", False),
+                                         ("absolute", True)])
+def test_observations_and_rewards_match_the_mjx_env_over_an_episode(mode, servo):
+    mjx_env = make_env(action_mode=mode, observe_servo=servo)
     reset, step = jax.jit(mjx_env.reset), jax.jit(mjx_env.step)
     env = UR5ReachEnv(mjx_env.cfg)
     rng = np.random.default_rng(0)
@@ -109,12 +110,6 @@ def test_servo_gain_scale_changes_the_servos_only():
                                0.5 * base.model.actuator_biasprm[:, 1:3])
     with pytest.raises(ValueError, match="servo_gain_scale"):
         UR5ReachEnv(servo_gain_scale=0.0)
-
-
-def test_the_servo_observation_is_refused_with_its_reason():
-    """The Gymnasium env gives the paper's 17 values; a config asking for more says so."""
-    with pytest.raises(ValueError, match="observe_servo"):
-        UR5ReachEnv({"observe_servo": True})
 
 
 def _gl_available() -> bool:

@@ -17,7 +17,7 @@ import numpy as np
 
 from mjx_ur5.deploy.onnx_graph import build_model
 from mjx_ur5.deploy.policy import JSON_NAME, KIND, NPZ_NAME, ONNX_NAME, VERSION
-from mjx_ur5.env.reach import OBS_SIZE, OBS_SLICES, observation_size
+from mjx_ur5.env.reach import OBS_SIZE, observation_layout, observation_size
 from mjx_ur5.evaluation.policy import CheckpointPolicy
 
 OBS_CLIP = 10.0  # Normalizer.apply's clip
@@ -60,8 +60,8 @@ def describe(policy: CheckpointPolicy) -> dict:
                    "step": policy.step, "algo": policy.algo},
         "exported": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
         "observation": {
-            "size": OBS_SIZE, "dtype": "float32",
-            "layout": {name: [s.start, s.stop] for name, s in OBS_SLICES.items()},
+            "size": observation_size(env), "dtype": "float32",
+            "layout": observation_layout(env),
             "units": "rad for joint angles, m for positions and distances, in the world frame "
                      "(base at the origin, z up)",
             "normaliser": "inside the policy: (obs - obs_mean) / obs_std clipped to "
@@ -95,10 +95,8 @@ def export(policy: CheckpointPolicy, out: str | Path,
     (``export_seconds``, with the time taken here added).
     """
     t0 = time.perf_counter()
-    if policy.config.env.observe_servo:
-        raise ValueError(f"{policy.path} observes the servos (observe_servo); export covers "
-                         "the paper's 17 observation values only")
-    if observation_size(policy.config.env) != OBS_SIZE:
+    if observation_size(dataclasses.replace(policy.config.env, observe_servo=False)) != \
+            OBS_SIZE:
         raise ValueError(f"{policy.path} was trained on the obstacle scene "
                          f"{policy.config.env.scene!r}; export covers the free-space task only")
     if policy.config.env.action_mode == "residual":

@@ -30,7 +30,8 @@ class PolicyError(ValueError):
 
 
 def forward(arrays: dict[str, np.ndarray], obs: np.ndarray) -> np.ndarray:
-    """The actor on raw observations ``obs`` (..., 17) -> actions (..., n) in float32."""
+    """The actor on raw observations ``obs`` (..., 17; 25 with observe_servo) -> actions
+    (..., n) in float32."""
     x = np.asarray(obs, np.float32)
     if bool(arrays["normalize"]):
         clip = np.float32(arrays["obs_clip"])
@@ -51,8 +52,8 @@ def num_layers(arrays: dict[str, np.ndarray]) -> int:
 
 
 class Policy:
-    """An exported policy: ``policy(obs)`` maps raw observations (17,) or (B, 17) to actions
-    (n,) or (B, n) in [-1, 1], float32.
+    """An exported policy: ``policy(obs)`` maps raw observations (17,) or (B, 17) (25 with
+    observe_servo) to actions (n,) or (B, n) in [-1, 1], float32.
 
     ``Policy.load(path)`` takes an export directory (``backend='numpy'`` reads ``policy.npz``,
     ``'onnx'`` runs ``policy.onnx`` in onnxruntime) or one of the two files. ``meta`` is

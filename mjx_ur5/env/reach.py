@@ -524,6 +524,18 @@ def _observation_size(cfg: EnvConfig, scene_obstacles: obstacles.SceneObstacles,
     return size
 
 
+def observation_layout(cfg: EnvConfig) -> dict[str, list[int]]:
+    """[start, stop) of each named part of a free-space env's observation: ``OBS_SLICES``,
+    then with ``observe_servo`` the servo targets minus the actuated angles and the actuated
+    velocities."""
+    layout = {name: [s.start, s.stop] for name, s in OBS_SLICES.items()}
+    if cfg.observe_servo:
+        n = len(cfg.actuated_joints)
+        layout.update(servo_target_minus_angles=[OBS_SIZE, OBS_SIZE + n],
+                      joint_velocities=[OBS_SIZE + n, OBS_SIZE + 2 * n])
+    return layout
+
+
 def observation_size(cfg: EnvConfig) -> int:
     """Length of the observation of the env ``cfg`` builds: 17, plus 8 per obstacle, plus
     with ``observe_clearance`` one per arm capsule and obstacle, plus with

@@ -1,8 +1,9 @@
 """The reach task as a Gymnasium env on C MuJoCo: the MJX env (``env/reach.py``) in float64.
 
 Same scene (``load_model``), servos (rate-limited joint targets in 'absolute' or 'delta' mode,
-wrists held), ideal hard stops at the allowable ranges, observation (17 values), reward terms,
-success (``success_flags``), termination on success and truncation at ``episode_length``.
+wrists held), ideal hard stops at the allowable ranges, observation (17 values, 25 with
+``observe_servo``), reward terms, success (``success_flags``), termination on success and
+truncation at ``episode_length``.
 What differs from the MJX env is the arithmetic (float64 C MuJoCo against float32 MJX) and the
 task sites (``mj_kinematics`` here, UR's DH chain there; they agree to 1e-9 m, checked when
 the MJX env is built): from the same start, target and actions the observations agree to
@@ -110,11 +111,7 @@ class UR5ReachEnv(gymnasium.Env):
             raise ValueError(f"servo_gain_scale must be > 0, got {servo_gain_scale}")
         self.render_mode = render_mode
         self.metadata = {**self.metadata, "render_fps": round(1.0 / cfg.control_dt)}
-        if cfg.observe_servo:
-            raise ValueError("the Gymnasium env gives the paper's 17 observation values, not "
-                             "observe_servo's 8 more (train and evaluate it with train.py and "
-                             "eval.py)")
-        if observation_size(cfg) != OBS_SIZE:
+        if observation_size(dataclasses.replace(cfg, observe_servo=False)) != OBS_SIZE:
             raise ValueError(f"scene {cfg.scene!r} has obstacles; the Gymnasium env covers the "
                              "free-space task only (train and evaluate obstacle scenes with "
                              "train.py and eval.py)")
@@ -150,7 +147,8 @@ class UR5ReachEnv(gymnasium.Env):
         self._max_step = cfg.max_joint_speed * cfg.control_dt
         n = len(cfg.actuated_joints)
         self.action_space = spaces.Box(-1.0, 1.0, (n,), np.float32)
-        self.observation_space = spaces.Box(-np.inf, np.inf, (OBS_SIZE,), np.float32)
+        self.observation_space = spaces.Box(-np.inf, np.inf, (observation_size(cfg),),
+                                            np.float32)
         self.joint_target = np.zeros(n)
         self._distance = 0.0
         self._step = 0
@@ -276,8 +274,11 @@ class UR5ReachEnv(gymnasium.Env):
         d = self.data
         goal = d.mocap_pos[0]
         elbow, wrist_2 = d.site_xpos[self._elbow], d.site_xpos[self._wrist_2]
-        return np.concatenate([d.qpos[self._q_index], elbow, wrist_2, goal - elbow,
-                               goal - wrist_2, [self.distance()]]).astype(np.float32)
+        q = d.qpos[self._q_index]
+        parts = [q, elbow, wrist_2, goal - elbow, goal - wrist_2, [self.distance()]]
+        if self.cfg.observe_servo:  # the MJX env's order: servo targets - q, then velocities
+            parts += [self.joint_target - q, d.qvel[self._v_index]]
+        return np.concatenate(parts).astype(np.float32)
 
 
 def reward_terms(cfg: EnvConfig, d_p: float, d_c: float,

@@ -20,7 +20,7 @@ from gymnasium import spaces
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
-from mjx_ur5.env.reach import OBS_SIZE, make_env
+from mjx_ur5.env.reach import make_env
 from mjx_ur5.env.wrappers import AutoResetVmap
 from mjx_ur5.gym_env.reach import as_env_config
 
@@ -38,7 +38,8 @@ class UR5ReachVectorEnv(VectorEnv):
         self.batch = AutoResetVmap(self.env, num_envs)
         self.num_envs = num_envs
         n = self.env.action_size
-        self.single_observation_space = spaces.Box(-np.inf, np.inf, (OBS_SIZE,), np.float32)
+        self.single_observation_space = spaces.Box(-np.inf, np.inf,
+                                                 (self.env.observation_size,), np.float32)
         self.single_action_space = spaces.Box(-1.0, 1.0, (n,), np.float32)
         self.observation_space = batch_space(self.single_observation_space, num_envs)
         self.action_space = batch_space(self.single_action_space, num_envs)
