@@ -62,8 +62,9 @@ def describe(policy: CheckpointPolicy) -> dict:
         "observation": {
             "size": observation_size(env), "dtype": "float32",
             "layout": observation_layout(env),
-            "units": "rad for joint angles, m for positions and distances, in the world frame "
-                     "(base at the origin, z up)",
+            "units": "rad for joint angles and servo targets, rad/s for joint velocities, m "
+                     "for positions and distances, in the world frame (base at the origin, z "
+                     "up)",
             "normaliser": "inside the policy: (obs - obs_mean) / obs_std clipped to "
                           "+-obs_clip; feed raw observations",
         },

@@ -116,9 +116,9 @@ class EnvConfig:
     at ``clearance_cap``: a direct measure of how near each link is to each box, which the
     box descriptions give only through the arm's kinematics."""
     observe_servo: bool = False
-    """Append the actuated joints' servo targets minus their angles, then their velocities
-    (8 values in free space, after any obstacle values): the servos' state, which the 17
-    values leave out although the arm lags its rate-limited targets. Any scene."""
+    """Append the actuated joints' servo targets minus their angles (rad), then their
+    velocities (rad/s), after any obstacle values: the servos' state, which the 17 values
+    leave out although the arm lags its rate-limited targets. Any scene."""
     observe_goal_pose: bool = False
     """Obstacle scenes: append to the observation the goal's tool-down IK pose minus the
     actuated joint angles (rad, one per actuated joint): the joint-space move that the
