@@ -68,7 +68,10 @@ def main(argv: Sequence[str] | None = None, log: Callable[[str], None] = print) 
         policy = load_policy(args.checkpoint, log)
     except CheckpointError as err:
         parser.exit(2, f"{PROG}: error: {err}\n")
-    paths = export(policy, args.out, seconds=time.perf_counter() - t0)
+    try:  # a policy export cannot describe (an obstacle scene's, a residual one): nothing written
+        paths = export(policy, args.out, seconds=time.perf_counter() - t0)
+    except ValueError as err:
+        parser.exit(2, f"{PROG}: error: {err}\n")
     for backend in ("numpy", "onnx"):
         if args.check_samples > 0:
             error = max_action_error(policy, Policy.load(args.out, backend), args.check_samples)

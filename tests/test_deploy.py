@@ -15,6 +15,7 @@ from mjx_ur5.config import RunConfig, TrainConfig
 from mjx_ur5.deploy import Policy, PolicyError
 from mjx_ur5.deploy.policy import JSON_NAME, NPZ_NAME, ONNX_NAME
 from mjx_ur5.env import OBS_SIZE, EnvConfig
+from mjx_ur5.env.reach import observation_size
 from mjx_ur5.evaluation.evaluate import checkpoint_actor
 from mjx_ur5.evaluation.policy import load_policy
 from mjx_ur5.export import main as export_main
@@ -23,10 +24,12 @@ from mjx_ur5.learner import LearnerConfig, Normalizer, init_learner
 STEP = 64
 
 
-def _run_dir(tmp_path, action_mode="absolute", normalize=True, obs_size=OBS_SIZE):
+def _run_dir(tmp_path, action_mode="absolute", normalize=True, **env):
     """A run directory with one checkpoint of random networks and a non-trivial normaliser
-    (``obs_size`` 25: a policy that observes the servos)."""
-    cfg = RunConfig(env=EnvConfig(action_mode=action_mode, observe_servo=obs_size > OBS_SIZE),
+    (``env``: more EnvConfig fields, which set the observation's size)."""
+    env_cfg = EnvConfig(action_mode=action_mode, **env)
+    obs_size = observation_size(env_cfg)
+    cfg = RunConfig(env=env_cfg,
                     learner=LearnerConfig(actor_hidden=(32, 24), critic_hidden=(8,)),
                     train=TrainConfig(normalize_observations=normalize))
     learner = init_learner(jax.random.PRNGKey(3), cfg.learner, obs_size, 4)
@@ -91,7 +94,7 @@ def test_a_policy_without_normaliser_exports_too(tmp_path):
 
 
 def test_a_policy_observing_the_servos_exports_its_25_values(tmp_path):
-    run = _run_dir(tmp_path, obs_size=OBS_SIZE + 8)
+    run = _run_dir(tmp_path, observe_servo=True)
     out = tmp_path / "export"
     assert export_main(["--checkpoint", str(run), "--out", str(out)], log=lambda s: None) == 0
     act, params = checkpoint_actor(load_policy(run, log=lambda s: None))
@@ -103,6 +106,16 @@ def test_a_policy_observing_the_servos_exports_its_25_values(tmp_path):
     assert meta["size"] == 25
     assert meta["layout"]["servo_target_minus_angles"] == [17, 21]
     assert meta["layout"]["joint_velocities"] == [21, 25]
+
+
+def test_an_obstacle_scenes_policy_is_refused_with_its_reason(tmp_path, capsys):
+    run = _run_dir(tmp_path, scene="pillar.xml")
+    with pytest.raises(SystemExit) as exit_info:
+        export_main(["--checkpoint", str(run), "--out", str(tmp_path / "o")],
+                    log=lambda s: None)
+    assert exit_info.value.code == 2
+    assert "obstacle scene 'pillar.xml'" in capsys.readouterr().err
+    assert not (tmp_path / "o").exists()
 
 
 def test_files_and_description(exported):

@@ -110,6 +110,8 @@ def test_servo_gain_scale_changes_the_servos_only():
                                0.5 * base.model.actuator_biasprm[:, 1:3])
     with pytest.raises(ValueError, match="servo_gain_scale"):
         UR5ReachEnv(servo_gain_scale=0.0)
+    with pytest.raises(ValueError, match="has obstacles"):
+        UR5ReachEnv({"scene": "pillar.xml"})
 
 
 def _gl_available() -> bool:

@@ -17,7 +17,7 @@ import numpy as np
 
 from mjx_ur5.deploy.onnx_graph import build_model
 from mjx_ur5.deploy.policy import JSON_NAME, KIND, NPZ_NAME, ONNX_NAME, VERSION
-from mjx_ur5.env.reach import OBS_SIZE, observation_layout, observation_size
+from mjx_ur5.env.reach import observation_layout, observation_size, scene_has_obstacles
 from mjx_ur5.evaluation.policy import CheckpointPolicy
 
 OBS_CLIP = 10.0  # Normalizer.apply's clip
@@ -96,8 +96,7 @@ def export(policy: CheckpointPolicy, out: str | Path,
     (``export_seconds``, with the time taken here added).
     """
     t0 = time.perf_counter()
-    if observation_size(dataclasses.replace(policy.config.env, observe_servo=False)) != \
-            OBS_SIZE:
+    if scene_has_obstacles(policy.config.env):
         raise ValueError(f"{policy.path} was trained on the obstacle scene "
                          f"{policy.config.env.scene!r}; export covers the free-space task only")
     if policy.config.env.action_mode == "residual":

@@ -536,6 +536,12 @@ def observation_layout(cfg: EnvConfig) -> dict[str, list[int]]:
     return layout
 
 
+def scene_has_obstacles(cfg: EnvConfig) -> bool:
+    """Whether the scene ``cfg`` builds has obstacles (geoms named ``obstacle*``)."""
+    model = mujoco.MjModel.from_xml_path(str(scene_path(cfg)))
+    return obstacles.SceneObstacles.from_model(model).any
+
+
 def observation_size(cfg: EnvConfig) -> int:
     """Length of the observation of the env ``cfg`` builds: 17, plus 8 per obstacle, plus
     with ``observe_clearance`` one per arm capsule and obstacle, plus with

@@ -29,7 +29,7 @@ import numpy as np
 from gymnasium import spaces
 
 from mjx_ur5.env.config import ARM_JOINTS, EnvConfig
-from mjx_ur5.env.reach import OBS_SIZE, REWARD_TERMS, load_model, observation_size
+from mjx_ur5.env.reach import REWARD_TERMS, load_model, observation_size, scene_has_obstacles
 from mjx_ur5.env.success import DOWN, success_flags
 
 CAMERA = "overview"
@@ -111,7 +111,7 @@ class UR5ReachEnv(gymnasium.Env):
             raise ValueError(f"servo_gain_scale must be > 0, got {servo_gain_scale}")
         self.render_mode = render_mode
         self.metadata = {**self.metadata, "render_fps": round(1.0 / cfg.control_dt)}
-        if observation_size(dataclasses.replace(cfg, observe_servo=False)) != OBS_SIZE:
+        if scene_has_obstacles(cfg):
             raise ValueError(f"scene {cfg.scene!r} has obstacles; the Gymnasium env covers the "
                              "free-space task only (train and evaluate obstacle scenes with "
                              "train.py and eval.py)")
