@@ -475,7 +475,7 @@ class UR5Reach(Env):
                 parts.append(info["goal_q"] - self.joint_angles(data))
         if self.cfg.observe_servo:
             parts += [info["joint_target"] - self.joint_angles(data), data.qvel[self._v_index]]
-        return parts[0] if len(parts) == 1 else jnp.concatenate(parts)
+        return jnp.concatenate(parts)
 
     def _obs(self, data: mjx.Data) -> jax.Array:
         goal = self.target(data)
@@ -536,18 +536,19 @@ def observation_layout(cfg: EnvConfig) -> dict[str, list[int]]:
     return layout
 
 
-def scene_has_obstacles(cfg: EnvConfig) -> bool:
-    """Whether the scene ``cfg`` builds has obstacles (geoms named ``obstacle*``)."""
-    model = mujoco.MjModel.from_xml_path(str(scene_path(cfg)))
+def scene_has_obstacles(cfg: EnvConfig, model: mujoco.MjModel | None = None) -> bool:
+    """Whether the scene ``cfg`` builds has obstacles (geoms named ``obstacle*``); ``model``,
+    where given, is that scene already loaded."""
+    model = model or mujoco.MjModel.from_xml_path(str(scene_path(cfg)))
     return obstacles.SceneObstacles.from_model(model).any
 
 
-def observation_size(cfg: EnvConfig) -> int:
+def observation_size(cfg: EnvConfig, model: mujoco.MjModel | None = None) -> int:
     """Length of the observation of the env ``cfg`` builds: 17, plus 8 per obstacle, plus
     with ``observe_clearance`` one per arm capsule and obstacle, plus with
     ``observe_goal_pose`` one per actuated joint, plus with ``observe_servo`` two per
-    actuated joint."""
-    model = mujoco.MjModel.from_xml_path(str(scene_path(cfg)))
+    actuated joint; ``model``, where given, is that scene already loaded."""
+    model = model or mujoco.MjModel.from_xml_path(str(scene_path(cfg)))
     scene_obstacles = obstacles.SceneObstacles.from_model(model)
     capsules = len(obstacles.ArmGeometry.from_model(model).capsule_names) \
         if scene_obstacles.any else 0

@@ -111,14 +111,14 @@ class UR5ReachEnv(gymnasium.Env):
             raise ValueError(f"servo_gain_scale must be > 0, got {servo_gain_scale}")
         self.render_mode = render_mode
         self.metadata = {**self.metadata, "render_fps": round(1.0 / cfg.control_dt)}
-        if scene_has_obstacles(cfg):
+        self.model = m = load_model(cfg)
+        if scene_has_obstacles(cfg, m):
             raise ValueError(f"scene {cfg.scene!r} has obstacles; the Gymnasium env covers the "
                              "free-space task only (train and evaluate obstacle scenes with "
                              "train.py and eval.py)")
         if cfg.action_mode == "residual":
             raise ValueError("the Gymnasium env takes the 'absolute' and 'delta' action modes, "
                              "not 'residual' (train and evaluate it with train.py and eval.py)")
-        self.model = m = load_model(cfg)
         self.servo_gain_scale = servo_gain_scale
         if servo_gain_scale != 1.0:
             # Position servo: force = kp * ctrl - kp * q - kv * qdot.
@@ -147,7 +147,7 @@ class UR5ReachEnv(gymnasium.Env):
         self._max_step = cfg.max_joint_speed * cfg.control_dt
         n = len(cfg.actuated_joints)
         self.action_space = spaces.Box(-1.0, 1.0, (n,), np.float32)
-        self.observation_space = spaces.Box(-np.inf, np.inf, (observation_size(cfg),),
+        self.observation_space = spaces.Box(-np.inf, np.inf, (observation_size(cfg, m),),
                                             np.float32)
         self.joint_target = np.zeros(n)
         self._distance = 0.0
