@@ -262,7 +262,10 @@ def _build(cls, values: dict[str, Any]):
 # average of the actor over about 1.3M env steps (0.05 per 65k-step iteration), learns with
 # TD3, which reached 99% pose success in both cold GPU races where DDPG peaked below it, and
 # steps the physics with the serial-chain step, which compiles in half the time of mjx.step
-# (docs/results.md, "Time to success on one GPU").
+# (docs/results.md, "Time to success on one GPU"). Both observe the servos (EnvConfig's
+# observe_servo: 25 values, the paper's 17 first), which takes the last points of success
+# that the arm's lag behind its rate-limited targets otherwise costs (docs/results.md,
+# "Observing the servos"); the paper preset keeps the paper's 17.
 CPU_DEFAULTS: dict[str, dict[str, Any]] = {
     "train": {"num_envs": 64, "batch_size": 256, "updates_per_step": 1.0,
               "total_env_steps": 8_000_000, "time_limit_minutes": 13.5,
@@ -270,6 +273,7 @@ CPU_DEFAULTS: dict[str, dict[str, Any]] = {
               "policy_average": 0.005},
     "learner": {"actor_hidden": (128, 128, 128), "critic_hidden": (128, 128, 128),
                 "actor_lr": 1e-3, "critic_lr": 1e-3},
+    "env": {"observe_servo": True},
 }
 GPU_DEFAULTS: dict[str, dict[str, Any]] = {
     "train": {"num_envs": 4096, "batch_size": 4096, "updates_per_step": 4.0,
@@ -278,7 +282,7 @@ GPU_DEFAULTS: dict[str, dict[str, Any]] = {
               "exploration_noise": 0.02, "exploration_noise_max": 0.4, "policy_average": 0.05,
               "devices": 0},
     "learner": {"algo": "td3"},
-    "env": {"physics": "chain"},
+    "env": {"physics": "chain", "observe_servo": True},
 }
 # Algorithm 1 as the paper states it: one env, one update of batch 512 after every env step,
 # the one-step target, N = 215 episodes of T = 200 steps (43,000 env steps), the paper's reward

@@ -6,6 +6,7 @@ import pytest
 
 from mjx_ur5.cli import build_parser, config_from_args
 from mjx_ur5.config import PRESETS, RunConfig, backend_defaults, default_preset
+from mjx_ur5.env.reach import observation_size
 
 
 def _config(preset: str, flags: list[str] = ()) -> RunConfig:
@@ -63,3 +64,12 @@ def test_gpu_preset_steps_the_chain_physics_and_cpu_mjx():
     assert _config("gpu").env.physics == "chain"
     assert _config("cpu").env.physics == "mjx" and _config("paper").env.physics == "mjx"
     assert _config("gpu", ["--physics", "mjx"]).env.physics == "mjx"
+
+
+def test_cpu_and_gpu_presets_observe_the_servos_and_paper_keeps_17_values():
+    for preset in ("cpu", "gpu"):
+        assert _config(preset).env.observe_servo
+        assert not _config(preset, ["--no-observe-servo"]).env.observe_servo
+    assert not _config("paper").env.observe_servo
+    assert observation_size(_config("paper").env) == 17
+    assert observation_size(_config("cpu").env) == 17 + 2 * 4
