@@ -8,10 +8,12 @@
 Every trainer runs in a fresh Python process of its own (``--worker``), with JAX's persistent
 compilation cache off, and is timed from just before that process is started (imports,
 set-up, compilation and every evaluation included) to the first held-out evaluation at or
-above each threshold. All trainers face the same env (``make_env()``, our defaults), the same
-held-out episodes (``target_set_keys(eval_seed, eval_targets)``) and the same evaluation rule
-(our ``rollout`` with the deterministic policy), judged by ``--criterion``: ``pose`` (arrival
-with the tool down, the success rule the default env trains for) or ``arrival``.
+above each threshold. All trainers face the same env (that of ``train.py``'s preset on the
+backend: its physics code and observation, ``--brax-physics`` and ``--brax-observe-servo``
+to change Brax's), the same held-out episodes (``target_set_keys(eval_seed,
+eval_targets)``) and the same evaluation rule (our ``rollout`` with the deterministic
+policy), judged by ``--criterion``: ``pose`` (arrival with the tool down, the success rule
+the default env trains for) or ``arrival``.
 
 - ``ddpg``, ``td3``: ``train.py``'s preset of the backend (``--algo``), evaluating every
   ``--eval-every`` env steps; ``--variant NAME -- flags`` adds ours with extra flags.
@@ -187,6 +189,8 @@ def run_worker(entry: dict, args: argparse.Namespace, out: Path) -> dict:
            "--sac-batch", str(args.sac_batch), "--sac-updates", str(args.sac_updates),
            "--sac-replay", str(args.sac_replay),
            *(["--brax-physics", args.brax_physics] if args.brax_physics else []),
+           *([] if args.brax_observe_servo is None else
+             ["--brax-observe-servo" if args.brax_observe_servo else "--no-brax-observe-servo"]),
            "--", *entry["flags"]]
     env = cold_cache_env()
     env[T0_ENV] = repr(time.time())
@@ -383,6 +387,10 @@ def _shared_flags(p: argparse.ArgumentParser) -> None:
     p.add_argument("--brax-physics", choices=PHYSICS, default=None,
                    help="the env's physics code for Brax's trainers (EnvConfig.physics; "
                         "default: that of train.py's preset on this backend)")
+    p.add_argument("--brax-observe-servo", action=argparse.BooleanOptionalAction,
+                   default=None,
+                   help="whether Brax's trainers observe the servos (EnvConfig.observe_servo; "
+                        "default: as train.py's preset on this backend)")
 
 
 def race_clock() -> float:
@@ -441,6 +449,20 @@ def worker_ours(args: argparse.Namespace, flags: list[str]) -> dict:
                    stopped=result.stopped_by, config=json.loads(cfg.dumps()))
 
 
+def brax_env_fields(backend: str, physics: str | None = None,
+                    observe_servo: bool | None = None) -> dict:
+    """The env fields of Brax's trainers: those of the env ``train.py``'s preset on
+    ``backend`` trains on (its physics code and observation), where not given."""
+    from mjx_ur5.config import backend_defaults
+    from mjx_ur5.env import EnvConfig
+
+    preset_env = backend_defaults(backend).get("env", {})
+    default = EnvConfig()
+    return {"physics": physics or preset_env.get("physics", default.physics),
+            "observe_servo": preset_env.get("observe_servo", default.observe_servo)
+            if observe_servo is None else observe_servo}
+
+
 def worker_brax(args: argparse.Namespace) -> dict:
     import jax
 
@@ -453,13 +475,8 @@ def worker_brax(args: argparse.Namespace) -> dict:
     own = {"sac": dict(batch_size=args.sac_batch, grad_updates_per_step=args.sac_updates,
                        max_replay_size=args.sac_replay)}
     s = SETTINGS[args.name](args.brax_envs, args.seed, **own.get(args.name, {}))
-    from mjx_ur5.config import backend_defaults
-    from mjx_ur5.env import EnvConfig
-
-    # The env train.py's preset on this backend trains on, with Brax's own settings.
-    physics = args.brax_physics or backend_defaults(jax.default_backend()).get(
-        "env", {}).get("physics", EnvConfig().physics)
-    env = make_env(physics=physics)
+    fields = brax_env_fields(jax.default_backend(), args.brax_physics, args.brax_observe_servo)
+    env = make_env(**fields)
     keys = target_set_keys(args.eval_seed, args.eval_targets)
     key = RATE_KEYS[args.criterion]
     curve: list[list[float]] = []
@@ -490,7 +507,8 @@ def worker_brax(args: argparse.Namespace) -> dict:
     # Brax evaluates once before training (step 0): its start-up is counted to there; the
     # compilation of its training step falls in its first epoch.
     startup = curve[0][0] if curve else race_clock()
-    return outcome(curve, startup, compile_s=None, settings=dict(s, env_physics=physics),
+    return outcome(curve, startup, compile_s=None, settings=dict(s, env_physics=fields["physics"],
+                                                      env_observe_servo=fields["observe_servo"]),
                    stopped=state["stopped"])
 
 

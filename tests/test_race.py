@@ -75,7 +75,7 @@ def test_a_worker_killed_before_its_result_keeps_its_curve(tmp_path, monkeypatch
     args = argparse.Namespace(criterion="pose", budget=10.0, grace=1.0, eval_targets=1000,
                               eval_seed=1000, eval_every=2_000_000, brax_steps=1,
                               brax_evals=1, brax_envs=1, sac_batch=1, sac_updates=1,
-                              sac_replay=1, brax_physics=None)
+                              sac_replay=1, brax_physics=None, brax_observe_servo=None)
     entry = {"name": "td3", "kind": "ours", "seed": 0, "flags": ["--algo", "td3"]}
 
     def killed_worker(cmd, env, timeout):
@@ -210,3 +210,12 @@ def test_a_label_suffix_names_the_results_not_the_workers(tmp_path, monkeypatch)
     assert [s["name"] for s in doc["summary"]] == ["td3_triton", "ppo_triton"]
     # ppo_triton still counts as Brax's: ours is compared against it.
     assert doc["summary"][0]["vs_best_brax"]["0.99"] == pytest.approx(1.0)
+
+
+def test_brax_trains_on_the_env_of_our_preset_unless_told_otherwise():
+    """Brax's trainers get the physics code and the observation of the env train.py's
+    preset on the backend trains on; the race's flags override each."""
+    assert race.brax_env_fields("cpu") == {"physics": "mjx", "observe_servo": True}
+    assert race.brax_env_fields("gpu") == {"physics": "chain", "observe_servo": True}
+    assert race.brax_env_fields("gpu", "mjx", False) == {"physics": "mjx",
+                                                         "observe_servo": False}
