@@ -151,12 +151,13 @@ def clearance_network(cfg: RunConfig, teacher: ViaPlanner):
                              "residual and --observe-goal-pose")
     n = teacher.action_size
     offsets = jnp.concatenate([jnp.zeros((1, n)), teacher.offsets])     # (N, n), direct first
+    goal_pose = teacher.env.goal_pose_slice
     table = offsets / cfg.env.residual_range
     net = ChoiceNet(tuple(cfg.learner.actor_hidden), offsets.shape[0])
 
     def predict(params, normalizer, obs):
         clearance = CLEARANCE_CAP * net.apply(params, normalizer.apply(obs))
-        return clearance, candidate_times(obs[..., -n:], offsets)
+        return clearance, candidate_times(obs[..., goal_pose], offsets)
 
     def act(params, normalizer, obs, threshold):
         return table[choose(*predict(params, normalizer, obs), threshold)]

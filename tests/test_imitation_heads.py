@@ -129,7 +129,7 @@ def test_path_clearance_head_labels_times_and_choice():
     assert quickest.tolist() == np.asarray(states.info["via_index"]).tolist()
 
     offsets = jnp.concatenate([jnp.zeros((1, 4)), teacher.offsets])
-    times = imitation_heads.candidate_times(states.obs[:, -4:], offsets)
+    times = imitation_heads.candidate_times(states.obs[:, env.goal_pose_slice], offsets)
     unclipped = np.all(np.abs(np.asarray(nodes) - np.asarray(
         states.info["goal_q"])[:, None] - np.asarray(offsets)) < 1e-6, axis=-1)
     assert unclipped.sum() > n_paths  # most vias lie inside the ranges

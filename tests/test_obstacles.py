@@ -319,6 +319,13 @@ def test_observed_goal_pose_is_the_tool_down_ik_pose_less_the_angles():
     keys = jax.random.split(jax.random.PRNGKey(3), 4)
     states = jax.jit(jax.vmap(env.reset))(keys)
     np.testing.assert_array_equal(states.obs[:, :-n], jax.jit(jax.vmap(plain.reset))(keys).obs)
+    # ``goal_pose_slice`` finds that part before the servo values too, and nowhere else.
+    servo = make_env(scene="pillar.xml", observe_goal_pose=True, observe_servo=True)
+    assert env.goal_pose_slice == slice(env.observation_size - n, env.observation_size)
+    servo_obs = jax.jit(jax.vmap(servo.reset))(keys).obs
+    np.testing.assert_array_equal(servo_obs[:, servo.goal_pose_slice], states.obs[:, -n:])
+    with pytest.raises(ValueError, match="observe_goal_pose"):
+        _ = plain.goal_pose_slice
     model = _model("pillar.xml")
     data = mujoco.MjData(model)
     ee = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_SITE, "end_effector")

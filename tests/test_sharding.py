@@ -78,10 +78,12 @@ def test_two_devices_start_from_the_single_device_state(compared):
         == [1000, 1000]
 
 
-def test_warm_up_iteration_is_identical_and_the_normaliser_equal(compared):
-    assert compared["warmup_obs_identical"]
+def test_warm_up_iteration_agrees_and_the_normaliser_equal(compared):
+    assert compared["warmup_signals_differing"] == []
     assert compared["warmup_physics_max_rel_diff"] < 1e-5, compared["warmup_physics_max_rel_diff"]
+    assert compared["warmup_obs_max_rel_diff"] < 1e-5, compared["warmup_obs_max_rel_diff"]
     assert compared["warmup_transitions_identical"]
+    assert compared["warmup_transition_obs_max_rel_diff"] < 1e-5
     assert compared["warmup_counts_identical"]
     assert compared["normalizer_max_rel_diff"] < 1e-5
     assert compared["normalizer_count"] == [16.0, 16.0]
@@ -201,6 +203,15 @@ def _identical(np, a, b) -> bool:
                                       for x, y in zip(la, lb, strict=True))
 
 
+def _max_rel_diff(np, a, b) -> float:
+    """Largest |x - y| / (|x| + 1) over the leaves of two trees of arrays."""
+    import jax
+    return float(max(
+        np.max(np.abs(np.asarray(x, np.float64) - np.asarray(y, np.float64))
+               / (np.abs(np.asarray(x, np.float64)) + 1.0), initial=0.0)
+        for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b), strict=True)))
+
+
 def _replicated_identical(np, state) -> bool:
     """Every replicated array of a sharded TrainState holds the same bits on every device."""
     import jax
@@ -242,16 +253,23 @@ def _compare(out: Path, jax, np) -> dict:
     s1, m1 = it1(s1)
     s2, m2 = it2(s2)
     h1, h2 = jax.device_get(s1), jax.device_get(s2)
-    # The physics state agrees to rounding (XLA vectorises 2 envs and 4 differently); what
-    # the learner sees of it (observations, rewards, episode ends) is identical.
-    report["warmup_obs_identical"] = _identical(
-        np, (h1.env_state.obs, h1.env_state.reward, h1.env_state.done, h1.env_state.info),
-        (h2.env_state.obs, h2.env_state.reward, h2.env_state.done, h2.env_state.info))
-    report["warmup_physics_max_rel_diff"] = float(max(
-        np.max(np.abs(np.asarray(a, np.float64) - np.asarray(b, np.float64))
-               / (np.abs(np.asarray(a, np.float64)) + 1.0), initial=0.0)
-        for a, b in zip(jax.tree.leaves(h1.env_state.pipeline_state),
-                        jax.tree.leaves(h2.env_state.pipeline_state), strict=True)))
+    # The physics state agrees to rounding (XLA vectorises 2 envs and 4 differently), and so
+    # do the observations (the last ones of ended episodes too), which hold the joint
+    # velocities; rewards, episode ends and the rest of the episode bookkeeping are
+    # identical.
+    signals = [(jax.tree_util.keystr(path), a, b) for (path, a), b in zip(
+        jax.tree_util.tree_leaves_with_path(
+            (h1.env_state.reward, h1.env_state.done, h1.env_state.info)),
+        jax.tree.leaves((h2.env_state.reward, h2.env_state.done, h2.env_state.info)),
+        strict=True)]
+    report["warmup_signals_differing"] = [
+        name for name, a, b in signals if "final_obs" not in name
+        and not np.array_equal(np.asarray(a), np.asarray(b))]
+    report["warmup_obs_max_rel_diff"] = _max_rel_diff(
+        np, (h1.env_state.obs, h1.env_state.info["final_obs"]),
+        (h2.env_state.obs, h2.env_state.info["final_obs"]))
+    report["warmup_physics_max_rel_diff"] = _max_rel_diff(np, h1.env_state.pipeline_state,
+                                                          h2.env_state.pipeline_state)
     k, n, d = CFG.train.steps_per_iteration, CFG.train.num_envs, 2
     local, rows = n // d, CFG.train.buffer_size // d
     single = jax.tree.map(lambda x: np.asarray(x)[:k * n].reshape((k, n) + x.shape[1:]),
@@ -259,7 +277,11 @@ def _compare(out: Path, jax, np) -> dict:
     shards = jax.tree.map(lambda x: np.concatenate(
         [np.asarray(x)[i * rows:i * rows + k * local].reshape((k, local) + x.shape[1:])
          for i in range(d)], axis=1), h2.buffer.data)
-    report["warmup_transitions_identical"] = _identical(np, single, shards)
+    report["warmup_transitions_identical"] = _identical(
+        np, (single.action, single.reward, single.discount),
+        (shards.action, shards.reward, shards.discount))
+    report["warmup_transition_obs_max_rel_diff"] = _max_rel_diff(
+        np, (single.obs, single.next_obs), (shards.obs, shards.next_obs))
     report["warmup_counts_identical"] = all(float(m1[key]) == float(m2[key]) for key in
                                             ("episodes", "successes", "arrivals"))
     report["normalizer_max_rel_diff"] = float(max(

@@ -431,9 +431,10 @@ def test_n_step_iteration_stores_the_summed_returns(tiny_env):
                             state.buffer.data)
 
     one, two = run(1), run(2)
-    # The same trajectories; the two programs are compiled apart, so to rounding (an
+    # The same trajectories; the two programs are compiled apart, so to rounding, which the
+    # observed joint velocities (up to a few rad/s) carry further than the angles (an
     # episode's reset moves the observation by far more).
-    same = functools.partial(np.testing.assert_allclose, rtol=0, atol=1e-6)
+    same = functools.partial(np.testing.assert_allclose, rtol=1e-5, atol=1e-5)
     same(one.obs, two.obs)
     following = np.concatenate([one.obs[:, 1:], np.concatenate(
         [one.obs[1:, :1], np.full_like(one.obs[:1, :1], np.nan)])], axis=1)

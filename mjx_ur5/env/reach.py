@@ -162,6 +162,18 @@ class UR5Reach(Env):
         return len(self.cfg.actuated_joints)
 
     @property
+    def goal_pose_slice(self) -> slice:
+        """Where the observation holds the goal's pose less the actuated angles: the part
+        ``observe_goal_pose`` adds in an obstacle scene, before any servo values. Raises
+        ValueError where the observation has no such part."""
+        if not (self.has_obstacles and self.cfg.observe_goal_pose):
+            raise ValueError("the observation holds the goal's pose only in an obstacle scene "
+                             "with observe_goal_pose")
+        n = self.action_size
+        stop = self.observation_size - (2 * n if self.cfg.observe_servo else 0)
+        return slice(stop - n, stop)
+
+    @property
     def backend(self) -> str:
         return "mjx"
 
