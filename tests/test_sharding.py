@@ -257,14 +257,14 @@ def _compare(out: Path, jax, np) -> dict:
     # do the observations (the last ones of ended episodes too), which hold the joint
     # velocities; rewards, episode ends and the rest of the episode bookkeeping are
     # identical.
-    signals = [(jax.tree_util.keystr(path), a, b) for (path, a), b in zip(
-        jax.tree_util.tree_leaves_with_path(
-            (h1.env_state.reward, h1.env_state.done, h1.env_state.info)),
-        jax.tree.leaves((h2.env_state.reward, h2.env_state.done, h2.env_state.info)),
-        strict=True)]
+    def signals(state):
+        info = {k: v for k, v in state.info.items() if k != "final_obs"}
+        return jax.tree_util.tree_leaves_with_path((state.reward, state.done, info))
+
     report["warmup_signals_differing"] = [
-        name for name, a, b in signals if "final_obs" not in name
-        and not np.array_equal(np.asarray(a), np.asarray(b))]
+        jax.tree_util.keystr(path) for (path, a), (_, b) in
+        zip(signals(h1.env_state), signals(h2.env_state), strict=True)
+        if not np.array_equal(np.asarray(a), np.asarray(b))]
     report["warmup_obs_max_rel_diff"] = _max_rel_diff(
         np, (h1.env_state.obs, h1.env_state.info["final_obs"]),
         (h2.env_state.obs, h2.env_state.info["final_obs"]))

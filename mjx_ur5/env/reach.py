@@ -166,12 +166,12 @@ class UR5Reach(Env):
         """Where the observation holds the goal's pose less the actuated angles: the part
         ``observe_goal_pose`` adds in an obstacle scene, before any servo values. Raises
         ValueError where the observation has no such part."""
-        if not (self.has_obstacles and self.cfg.observe_goal_pose):
+        slices = _part_slices(_observation_parts(self.cfg, self.scene_obstacles.count,
+                                                 self._num_capsules))
+        if "goal_pose" not in slices:
             raise ValueError("the observation holds the goal's pose only in an obstacle scene "
                              "with observe_goal_pose")
-        n = self.action_size
-        stop = self.observation_size - (2 * n if self.cfg.observe_servo else 0)
-        return slice(stop - n, stop)
+        return slices["goal_pose"]
 
     @property
     def backend(self) -> str:
@@ -524,16 +524,38 @@ def dh_sites_match(model: mujoco.MjModel, arm_qpos_index: np.ndarray,
     return True
 
 
+def _observation_parts(cfg: EnvConfig, num_obstacles: int = 0,
+                       num_capsules: int = 0) -> list[tuple[str, int]]:
+    """Name and length of each part of the observation, in the order ``_observe`` joins
+    them: the paper's 17; in an obstacle scene the obstacles, then with
+    ``observe_clearance`` the clearances and with ``observe_goal_pose`` the goal's pose
+    less the angles; last, with ``observe_servo``, the servo values."""
+    n = len(cfg.actuated_joints)
+    parts = [("paper", OBS_SIZE)]
+    if num_obstacles:
+        parts.append(("obstacles", obstacles.OBS_PER_OBSTACLE * num_obstacles))
+        if cfg.observe_clearance:
+            parts.append(("clearance", num_capsules * num_obstacles))
+        if cfg.observe_goal_pose:
+            parts.append(("goal_pose", n))
+    if cfg.observe_servo:
+        parts += [("servo_target_minus_angles", n), ("joint_velocities", n)]
+    return parts
+
+
+def _part_slices(parts: list[tuple[str, int]]) -> dict[str, slice]:
+    """Each named part's place in the observation."""
+    slices, start = {}, 0
+    for name, size in parts:
+        slices[name] = slice(start, start + size)
+        start += size
+    return slices
+
+
 def _observation_size(cfg: EnvConfig, scene_obstacles: obstacles.SceneObstacles,
                       num_capsules: int) -> int:
-    size = OBS_SIZE + obstacles.OBS_PER_OBSTACLE * scene_obstacles.count
-    if scene_obstacles.any and cfg.observe_clearance:
-        size += num_capsules * scene_obstacles.count
-    if scene_obstacles.any and cfg.observe_goal_pose:
-        size += len(cfg.actuated_joints)
-    if cfg.observe_servo:
-        size += 2 * len(cfg.actuated_joints)
-    return size
+    return sum(size for _, size in _observation_parts(cfg, scene_obstacles.count,
+                                                       num_capsules))
 
 
 def observation_layout(cfg: EnvConfig) -> dict[str, list[int]]:
@@ -541,10 +563,8 @@ def observation_layout(cfg: EnvConfig) -> dict[str, list[int]]:
     then with ``observe_servo`` the servo targets minus the actuated angles and the actuated
     velocities."""
     layout = {name: [s.start, s.stop] for name, s in OBS_SLICES.items()}
-    if cfg.observe_servo:
-        n = len(cfg.actuated_joints)
-        layout.update(servo_target_minus_angles=[OBS_SIZE, OBS_SIZE + n],
-                      joint_velocities=[OBS_SIZE + n, OBS_SIZE + 2 * n])
+    layout.update({name: [s.start, s.stop] for name, s in
+                   _part_slices(_observation_parts(cfg)).items() if name != "paper"})
     return layout
 
 
