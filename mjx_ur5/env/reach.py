@@ -139,6 +139,7 @@ class UR5Reach(Env):
         self.scene_obstacles = obstacles.SceneObstacles.from_model(raw)
         self.has_obstacles = self.scene_obstacles.any
         self._num_capsules = 0
+        self._parts = _observation_parts(cfg)
         if not self.has_obstacles:
             return
         default = EnvConfig()
@@ -148,6 +149,7 @@ class UR5Reach(Env):
                              "(target checks use the 4-joint tool-down IK)")
         self.arm_geometry = obstacles.ArmGeometry.from_model(raw)
         self._num_capsules = len(self.arm_geometry.capsule_names)
+        self._parts = _observation_parts(cfg, self.scene_obstacles.count, self._num_capsules)
         self._static_boxes = jnp.asarray(self.scene_obstacles.static, jnp.float32)
         self._num_random = len(self.scene_obstacles.random_names)
         self._table_top = self.scene_obstacles.table_top
@@ -155,7 +157,7 @@ class UR5Reach(Env):
     # --- Brax Env interface -------------------------------------------------------------
     @property
     def observation_size(self) -> int:
-        return _observation_size(self.cfg, self.scene_obstacles, self._num_capsules)
+        return sum(size for _, size in self._parts)
 
     @property
     def action_size(self) -> int:
@@ -166,8 +168,7 @@ class UR5Reach(Env):
         """Where the observation holds the goal's pose less the actuated angles: the part
         ``observe_goal_pose`` adds in an obstacle scene, before any servo values. Raises
         ValueError where the observation has no such part."""
-        slices = _part_slices(_observation_parts(self.cfg, self.scene_obstacles.count,
-                                                 self._num_capsules))
+        slices = _part_slices(self._parts)
         if "goal_pose" not in slices:
             raise ValueError("the observation holds the goal's pose only in an obstacle scene "
                              "with observe_goal_pose")
@@ -477,17 +478,18 @@ class UR5Reach(Env):
         return data, (below | above).sum().astype(jnp.float32)
 
     def _observe(self, data: mjx.Data, info: dict) -> jax.Array:
-        parts = [self._obs(data)]
-        if self.has_obstacles:
-            parts.append(obstacles.observe(info["obstacles"]))
-            if self.cfg.observe_clearance:
-                parts.append(obstacles.observe_clearance(
-                    self.arm_geometry, data.qpos, info["obstacles"], self.cfg.clearance_cap))
-            if self.cfg.observe_goal_pose:
-                parts.append(info["goal_q"] - self.joint_angles(data))
-        if self.cfg.observe_servo:
-            parts += [info["joint_target"] - self.joint_angles(data), data.qvel[self._v_index]]
-        return jnp.concatenate(parts)
+        # Each part by name, joined in the order of ``_observation_parts``, the list that
+        # also gives the observation's size and layout.
+        part = {
+            "paper": lambda: self._obs(data),
+            "obstacles": lambda: obstacles.observe(info["obstacles"]),
+            "clearance": lambda: obstacles.observe_clearance(
+                self.arm_geometry, data.qpos, info["obstacles"], self.cfg.clearance_cap),
+            "goal_pose": lambda: info["goal_q"] - self.joint_angles(data),
+            "servo_target_minus_angles": lambda: info["joint_target"] - self.joint_angles(data),
+            "joint_velocities": lambda: data.qvel[self._v_index],
+        }
+        return jnp.concatenate([part[name]() for name, _ in self._parts])
 
     def _obs(self, data: mjx.Data) -> jax.Array:
         goal = self.target(data)
@@ -526,8 +528,8 @@ def dh_sites_match(model: mujoco.MjModel, arm_qpos_index: np.ndarray,
 
 def _observation_parts(cfg: EnvConfig, num_obstacles: int = 0,
                        num_capsules: int = 0) -> list[tuple[str, int]]:
-    """Name and length of each part of the observation, in the order ``_observe`` joins
-    them: the paper's 17; in an obstacle scene the obstacles, then with
+    """Name and length of each part of the observation, in order (``UR5Reach._observe``
+    joins them by these names): the paper's 17; in an obstacle scene the obstacles, then with
     ``observe_clearance`` the clearances and with ``observe_goal_pose`` the goal's pose
     less the angles; last, with ``observe_servo``, the servo values."""
     n = len(cfg.actuated_joints)
@@ -550,12 +552,6 @@ def _part_slices(parts: list[tuple[str, int]]) -> dict[str, slice]:
         slices[name] = slice(start, start + size)
         start += size
     return slices
-
-
-def _observation_size(cfg: EnvConfig, scene_obstacles: obstacles.SceneObstacles,
-                      num_capsules: int) -> int:
-    return sum(size for _, size in _observation_parts(cfg, scene_obstacles.count,
-                                                       num_capsules))
 
 
 def observation_layout(cfg: EnvConfig) -> dict[str, list[int]]:
@@ -584,7 +580,7 @@ def observation_size(cfg: EnvConfig, model: mujoco.MjModel | None = None) -> int
     scene_obstacles = obstacles.SceneObstacles.from_model(model)
     capsules = len(obstacles.ArmGeometry.from_model(model).capsule_names) \
         if scene_obstacles.any else 0
-    return _observation_size(cfg, scene_obstacles, capsules)
+    return sum(size for _, size in _observation_parts(cfg, scene_obstacles.count, capsules))
 
 
 def make_env(cfg: EnvConfig | None = None, **overrides) -> UR5Reach:
