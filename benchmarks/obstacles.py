@@ -156,6 +156,7 @@ def actor_row(env, act, params, seed: int, num_targets: int,
         per_action += shield_latency(shield)
     return {
         "shield_margin": shield.margin if shield is not None else None,
+        "shield_slide": shield.slide if shield is not None else None,
         "success_rate": float(m["success"].mean()),
         "pose_success_rate": float(m["pose_success"].mean()),
         "collision_rate": float(m["collision"].mean()),
@@ -189,23 +190,24 @@ def shield_margins(parser: argparse.ArgumentParser, margins: list[float]) -> lis
 
 
 def policy_row(run_dir: Path, scene: str, seed: int, num_targets: int,
-               shield_margin: float = 0.0, detoured: np.ndarray | None = None
-               ) -> dict[str, Any]:
+               shield_margin: float = 0.0, detoured: np.ndarray | None = None,
+               slide: bool = False) -> dict[str, Any]:
     """The run's policy on the held-out set, behind the shield of ``shield_margin`` (0: its
-    own env's setting); ``detoured`` as for ``actor_row``."""
+    own env's setting), sliding with ``slide``; ``detoured`` as for ``actor_row``."""
     policy = load_policy(run_dir)
     if Path(policy.config.env.scene).name != Path(scene).name:
         raise SystemExit(f"error: {run_dir} was trained on {policy.config.env.scene!r}, "
                          f"not {scene!r}")
     cfg = policy.config.env
     # A run trained behind the shield is judged behind its own margin.
-    env = make_env(cfg.replace(shield_margin=shield_margin or cfg.shield_margin))
+    env = make_env(cfg.replace(shield_margin=shield_margin or cfg.shield_margin,
+                               shield_slide=slide or cfg.shield_slide))
     act, params = checkpoint_actor(policy)
     summary_path = run_dir / "summary.json"
     summary = json.loads(summary_path.read_text()) if summary_path.is_file() else {}
     learned = f"imitation of the {policy.config.train.teacher} planner" \
         if policy.config.train.teacher else policy.algo
-    method = learned + (" + shield" if isinstance(env, Shield) else "")
+    method = learned + shield_label(env)
     row = {"method": method, "checkpoint": str(policy.path), "env_steps": policy.step,
            **actor_row(env, act, params, seed, num_targets, detoured),
            "train_seconds": summary.get("wall_seconds")}
@@ -220,13 +222,21 @@ def _trained_shield(run_dir: Path) -> float:
     return float(json.loads(path.read_text())["env"].get("shield_margin", 0.0))
 
 
+def shield_label(env) -> str:
+    """What a row's method name says of its shield: nothing without one."""
+    if not isinstance(env, Shield):
+        return ""
+    return " + sliding shield" if env.slide else " + shield"
+
+
 def direct_row(scene: str, seed: int, num_targets: int,
-               shield_margin: float = 0.0, detoured: np.ndarray | None = None
-               ) -> dict[str, Any]:
+               shield_margin: float = 0.0, detoured: np.ndarray | None = None,
+               slide: bool = False) -> dict[str, Any]:
     """The no-planning baseline (``baselines.direct``) on the scene's default env."""
-    env = make_env(scene=scene, shield_margin=shield_margin)
+    env = make_env(scene=scene, shield_margin=shield_margin,
+                   shield_slide=slide and shield_margin > 0)
     act, params = direct_actor(env)
-    method = DIRECT + (" + shield" if shield_margin else "")
+    method = DIRECT + shield_label(env)
     return {"method": method, **actor_row(env, act, params, seed, num_targets, detoured),
             "train_seconds": None}
 
@@ -302,6 +312,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--shield", type=float, nargs="+", default=[0.0], metavar="MARGIN",
                    help="judge the policy and the direct move behind the safety shield "
                         "keeping each MARGIN m of clearance (0: without the shield)")
+    p.add_argument("--shield-slide", action="store_true",
+                   help="the shield also offers a blocked step's slide along the obstacle "
+                        "(EnvConfig.shield_slide)")
     args = p.parse_args(argv)
     margins = shield_margins(p, args.shield)
     if args.rates_only and not args.sps_envs:
@@ -340,10 +353,11 @@ def main(argv: list[str] | None = None) -> int:
         run_margins = [0.0] if run_dir is not None and _trained_shield(run_dir) else margins
         for margin in run_margins if run_dir is not None else []:
             rows.append(policy_row(run_dir, scene, args.seed, args.num_targets, margin,
-                                   detoured))
+                                   detoured, args.shield_slide))
         if scene not in direct_rows:
             direct_rows[scene] = [direct_row(scene, args.seed, args.num_targets, margin,
-                                             detoured) for margin in margins]
+                                             detoured, args.shield_slide)
+                                  for margin in margins]
         rows += direct_rows[scene]
         if args.via_planner:
             if scene not in via_rows:

@@ -78,6 +78,14 @@ def test_obstacles_benchmark_reports_the_direct_move(tmp_path):
     assert via["method"] == VIA and via["shield_margin"] is None and via["via_margin"] == 0.03
     assert via["seconds_per_query"] > via["seconds_per_plan"] > 0
     assert 0.0 <= via["pose_success_rate"] <= via["success_rate"] <= 1.0
+    # --shield-slide: the shielded rows slide, and say so.
+    assert obstacles_benchmark.main(["--json", str(out), "--scene", "pillar.xml",
+                                     "--num-targets", "8", "--sps-envs", "0", "--planners",
+                                     "--shield", "0.01", "--shield-slide", "--no-via-planner"]) == 0
+    (slid,) = json.loads(out.read_text())["scenes"][0]["rows"]
+    assert slid["method"] == NAME + " + sliding shield" and slid["shield_slide"] is True
+    assert slid["collision_rate"] == 0.0 and slid["recheck_contact_rate"] == 0.0
+    assert shielded["shield_slide"] is False and row["shield_slide"] is None
     for bad in (["--shield", "-1"], ["--via-margin", "0"]):
         with pytest.raises(SystemExit):
             obstacles_benchmark.main(["--json", str(out), "--scene", "pillar.xml", *bad])

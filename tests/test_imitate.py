@@ -252,6 +252,13 @@ def test_train_py_teacher_run_writes_a_checkpoint_eval_reads(tmp_path, capsys):
     assert eval_main(["--checkpoint", str(run_dir), "--num-targets", "4",
                       "--json", str(report)]) == 0
     assert json.loads(report.read_text())["num_targets"] == 4
+    # Behind the sliding shield: the report says so.
+    assert eval_main(["--checkpoint", str(run_dir), "--num-targets", "4", "--shield", "0.01",
+                      "--shield-slide", "--json", str(report)]) == 0
+    shielded = json.loads(report.read_text())
+    assert shielded["shield_margin"] == 0.01 and shielded["shield_slide"] is True
+    captured = capsys.readouterr()
+    assert "shield, keeping 0.01 m of clearance, sliding" in captured.out + captured.err
     # The same directory again is refused, and nothing in it changes.
     before = sorted(p.name for p in (run_dir / "checkpoints").iterdir())
     with pytest.raises(SystemExit) as exit_info:

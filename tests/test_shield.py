@@ -36,6 +36,16 @@ def direct_runs(pillar):
     return plain, shielded
 
 
+@pytest.fixture(scope="module")
+def clutter_direct_runs():
+    """The direct move on clutter episodes (boxes drawn per episode, many in its way)
+    behind the shield, holding and sliding."""
+    clutter = make_env(scene="clutter.xml")
+    act, params = direct_actor(clutter)
+    return [evaluate(Shield(clutter, margin=0.01, slide=slide), act, params, seed=0,
+                     num_targets=EPISODES) for slide in (False, True)]
+
+
 def _states_and_actions(env, count=32, seed=5):
     """Episode states moved to random poses in the allowable box, each with a servo target
     up to 0.2 rad ahead (the servos' lag at speed), and random actions: many of them start
@@ -149,13 +159,14 @@ def test_shield_steps_the_env_to_the_targets_it_picks(pillar):
     np.testing.assert_array_equal(np.asarray(after.info["joint_target"]), picked)
 
 
-@pytest.mark.parametrize("chunk", [3, 64])
-def test_a_batch_gets_what_each_env_gets_alone(chunk, pillar):
+@pytest.mark.parametrize("chunk, slide", [(3, False), (64, False), (3, True)])
+def test_a_batch_gets_what_each_env_gets_alone(chunk, slide, pillar):
     """Over a batch the shield checks every whole step and searches the subsets only for
     the blocked ones, ``chunk`` envs at a time; each env gets the very targets it gets
     alone, where the choice is a real branch. With chunk 3 the blocked envs take several
-    passes; with 64, one. Boxes shared by the batch (not batched) give the same."""
-    shield = Shield(pillar, margin=0.03, chunk=chunk)
+    passes; with 64, one. Boxes shared by the batch (not batched) give the same. So too
+    with the slides among the candidates."""
+    shield = Shield(pillar, margin=0.03, chunk=chunk, slide=slide)
     states, actions = _states_and_actions(pillar, count=24, seed=7)
     batch = np.asarray(jax.jit(jax.vmap(shield.target))(states, actions))
     one = jax.jit(shield.target)
@@ -170,6 +181,75 @@ def test_a_batch_gets_what_each_env_gets_alone(chunk, pillar):
         jax.vmap(pillar.joint_angles)(data), data.qpos, states.info["joint_target"],
         jax.numpy.asarray(wanted), boxes)
     np.testing.assert_array_equal(np.asarray(shared), alone)   # pillar's boxes are fixed
+
+
+def _pushes_into_the_pillar(env, margin, count=32, seed=3):
+    """(q, qpos, wanted, boxes): clear poses within a few cm of the margin from the pillar
+    (the servo targets on the pose, no lag) and servo targets one rate-limited step into
+    it, turned partly aside at random: where the plain shield cuts or holds."""
+    state = env.reset(jax.random.PRNGKey(0))
+    qpos, boxes = state.pipeline_state.qpos, state.info["obstacles"]
+    low, high = np.asarray(env.cfg.allowable_low), np.asarray(env.cfg.allowable_high)
+    k_q, k_side = jax.random.split(jax.random.PRNGKey(seed))
+    q = jax.random.uniform(k_q, (4096, env.action_size), minval=low, maxval=high)
+    clearance = jax.jit(jax.vmap(jax.value_and_grad(
+        lambda p: env.path_clearance(qpos, p[None], boxes))))
+    clear, grad = (np.asarray(x) for x in clearance(q))
+    near = np.flatnonzero((clear > margin + 0.005) & (clear < margin + 0.03))[:count]
+    assert len(near) >= count // 2, len(near)
+    into = -grad[near] / np.linalg.norm(grad[near], axis=1, keepdims=True)
+    side = np.array(jax.random.normal(k_side, into.shape))
+    side -= np.sum(side * into, axis=1, keepdims=True) * into
+    push = into + 0.5 * side / np.linalg.norm(side, axis=1, keepdims=True)
+    push *= env.max_joint_step / np.abs(push).max(axis=1, keepdims=True)
+    wanted = np.clip(np.asarray(q)[near] + push, low, high).astype(np.float32)
+    return np.asarray(q)[near], qpos, wanted, boxes
+
+
+def test_slides_keep_the_margin_and_the_rate_limit(pillar):
+    """With ``slide``, for steps pushing into the pillar from clear poses: every target
+    let through lies in the allowable box within one rate-limited step of the last targets
+    and keeps the margin at the shield's poses (or is the hold); each keeps at least as
+    much of the wanted step (its projection on it) as the plain shield's pick, since the
+    slides only add candidates; and some picks are slides, moving joints the plain shield
+    can only move whole or not at all."""
+    margin, overshoot = 0.03, 0.02
+    plain = Shield(pillar, margin=margin, overshoot=overshoot)
+    sliding = Shield(pillar, margin=margin, overshoot=overshoot, slide=True)
+    q, qpos, wanted, boxes = _pushes_into_the_pillar(pillar, margin)
+    last = q
+    pick = {s: np.asarray(jax.jit(jax.vmap(s._choose, in_axes=(0, None, 0, 0, None)))(
+        q, qpos, last, wanted, boxes)) for s in (plain, sliding)}
+    got, got_plain = pick[sliding], pick[plain]
+    low, high = np.asarray(pillar.cfg.allowable_low), np.asarray(pillar.cfg.allowable_high)
+    slid = 0
+    for i in range(len(q)):
+        assert np.all(np.abs(got[i] - last[i]) <= pillar.max_joint_step + 1e-6)
+        assert np.all((got[i] >= low - 1e-6) & (got[i] <= high + 1e-6))
+        ahead = wanted[i] - last[i]
+        assert (got[i] - last[i]) @ ahead >= (got_plain[i] - last[i]) @ ahead - 1e-6
+        if np.array_equal(got[i], last[i]):
+            continue
+        ahead_got = got[i] - q[i]
+        past = got[i] + overshoot * ahead_got / max(np.abs(ahead_got).max(), overshoot)
+        path = np.stack([q[i] + f * ahead_got for f in np.linspace(0.0, 1.0, 8)] + [past])
+        assert float(pillar.path_clearance(qpos, path, boxes)) >= margin - 1e-5
+        slid += not np.all((got[i] == wanted[i]) | (got[i] == last[i]))
+    assert slid >= 2, slid
+
+
+def test_sliding_shield_stalls_less_and_never_collides(clutter_direct_runs):
+    """On clutter the direct move pushes into boxes and the plain shield stalls it; the
+    sliding shield stalls it less and succeeds at least as often, still with no collision
+    in the env and no touching path in C MuJoCo's dense re-check."""
+    holding, sliding = (r.per_episode for r in clutter_direct_runs)
+    assert holding["stalled"].sum() >= 5
+    assert sliding["stalled"].sum() < holding["stalled"].sum()
+    assert sliding["pose_success"].sum() >= holding["pose_success"].sum()
+    for m in (holding, sliding):
+        assert m["collision"].sum() == 0
+        assert (m["recheck_obstacle_contacts"] > 0).sum() == 0
+        assert (m["recheck_self_contacts"] > 0).sum() == 0
 
 
 def test_shield_removes_the_direct_moves_collisions(direct_runs):
@@ -208,7 +288,8 @@ def test_shield_needs_obstacles_and_the_env_itself(pillar):
 def test_env_config_puts_the_shield_in_front(pillar):
     """``shield_margin`` > 0 makes ``make_env`` (and so training and evaluation) shielded."""
     env = make_env(scene="pillar.xml", shield_margin=0.02)
-    assert isinstance(env, Shield) and env.margin == 0.02
+    assert isinstance(env, Shield) and env.margin == 0.02 and not env.slide
+    assert make_env(scene="pillar.xml", shield_margin=0.02, shield_slide=True).slide
     assert not isinstance(env.env, Shield)  # eval.py --shield replaces the margin, one layer
     assert env.observation_size == pillar.observation_size and env.has_obstacles
     assert not isinstance(make_env(scene="pillar.xml"), Shield)

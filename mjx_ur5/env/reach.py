@@ -599,5 +599,5 @@ def make_env(cfg: EnvConfig | None = None, **overrides) -> UR5Reach:
     env = UR5Reach(cfg)
     if cfg.shield_margin > 0:
         from mjx_ur5.env.shield import Shield  # imported here: it wraps what this builds
-        return Shield(env, margin=cfg.shield_margin)
+        return Shield(env, margin=cfg.shield_margin, slide=cfg.shield_slide)
     return env

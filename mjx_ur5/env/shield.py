@@ -12,6 +12,15 @@ the same step on fewer joints (every subset of the actuated joints, the others k
 last targets) and takes the clear subset that keeps most of the step; if none is clear, it
 holds the last targets, which the previous step checked.
 
+A policy that keeps pushing into an obstacle gets held again and again: it stalls. With
+``slide`` the shield also offers the step with the part that lowers the clearance taken out
+(the clearance's gradient in joint space, at the step's end, from the env's own capsule
+distances), and that step moved away from the obstacle by the first-order move back to twice
+the margin, each in full and halved: a step along the obstacle instead of into it. These
+candidates are checked like the others, and the pick is still the clear candidate whose step
+keeps most of the wanted one (its projection on it), so a slide is taken only where it keeps
+more than every clear step on fewer joints.
+
 The shield chooses servo targets, not actions, and the env steps towards the chosen ones
 (``UR5Reach.step_to``). So it works in every action mode (the env maps each joint's action to
 that joint's target alone, so a step on fewer joints is the action on fewer joints), and its
@@ -52,7 +61,7 @@ class Shield(Wrapper):
     clear."""
 
     def __init__(self, env: Env, margin: float = MARGIN, overshoot: float = OVERSHOOT,
-                 samples: int = SAMPLES, chunk: int | None = None):
+                 samples: int = SAMPLES, chunk: int | None = None, slide: bool = False):
         super().__init__(env)
         if not getattr(env, "has_obstacles", False):
             raise ValueError("the shield checks obstacles: the env's scene has none "
@@ -68,6 +77,7 @@ class Shield(Wrapper):
         if chunk < 1:
             raise ValueError(f"need chunk >= 1, got {chunk}")
         self.margin, self.overshoot, self.samples, self.chunk = margin, overshoot, samples, chunk
+        self.slide = slide
         n = env.action_size
         # Joint subsets; the last row (no joint moves) is the hold.
         masks = sorted(itertools.product((1.0, 0.0), repeat=n), key=lambda m: -sum(m))
@@ -107,9 +117,31 @@ class Shield(Wrapper):
         # last ones on the rest, the most joints first and the hold last. All lie in the
         # allowable box within one rate-limited step of the last targets, as step_to needs.
         candidates = self._masks[1:] * wanted + (1.0 - self._masks[1:]) * last
+        if self.slide:
+            candidates = jnp.concatenate([self._slides(qpos, last, wanted, boxes),
+                                          candidates])
         ok = jnp.append(self._least(q, qpos, boxes, candidates[:-1]) >= self.margin, True)
-        kept = jnp.where(ok, self._masks[1:] @ jnp.square(wanted - last), -1.0)
+        # How much of the wanted step each candidate keeps: its step's projection on it
+        # (for a subset of the joints, the squared length of the step on those joints).
+        kept = jnp.where(ok, (candidates - last) @ (wanted - last), -1.0)
         return candidates[jnp.argmax(kept)]
+
+    def _slides(self, qpos, last, wanted, boxes):
+        """(4, n) slides of the wanted step (module doc): the step with the part that lowers
+        the clearance at its end taken out, then that step moved away from the nearest
+        obstacle, each in full and halved. Each is clipped into the allowable box within one
+        rate-limited step of ``last``, as ``step_to`` needs."""
+        env = self.env
+        step = wanted - last
+        clear, grad = jax.value_and_grad(
+            lambda p: env.path_clearance(qpos, p[None], boxes))(wanted)
+        norm = jnp.maximum(grad @ grad, 1e-12)
+        along = step - jnp.minimum(step @ grad, 0.0) / norm * grad
+        # and away from the obstacle, to first order back to twice the margin at the end
+        away = along + jnp.maximum(2.0 * self.margin - clear, 0.0) / norm * grad
+        limit = env.max_joint_step
+        cands = last + jnp.stack([along, away, 0.5 * along, 0.5 * away])
+        return jnp.clip(jnp.clip(cands, last - limit, last + limit), env._low, env._high)
 
     def _choose_one(self, q, qpos, last, wanted, boxes):
         """The shield's targets for one env (``target``'s arguments, taken apart)."""

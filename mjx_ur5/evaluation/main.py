@@ -82,6 +82,10 @@ def build_parser() -> argparse.ArgumentParser:
                         "lets a servo step through only if its motion keeps MARGIN m of "
                         "clearance (env/shield.py); it replaces the margin of a policy trained "
                         "behind the shield, and 0 runs without one")
+    p.add_argument("--shield-slide", action=argparse.BooleanOptionalAction, default=None,
+                   help="with the shield: offer a blocked step's slide along the obstacle "
+                        "besides its steps on fewer joints (EnvConfig.shield_slide; default: "
+                        "the checkpoint's own setting)")
     p.add_argument("--physics", choices=PHYSICS, default=None,
                    help="step the checkpoint's env with this physics code instead of its own "
                         "(EnvConfig.physics: the same model through mjx.step or the "
@@ -137,6 +141,8 @@ def _run(args: argparse.Namespace, log: Callable[[str], None]) -> int:
     if args.render is not None:
         rendering.check_gl()  # fail before the rollout, not after it
 
+    if args.shield_slide is not None:
+        env_cfg = env_cfg.replace(shield_slide=args.shield_slide)
     if args.shield is not None:
         # Replaces the margin of a policy trained behind the shield rather than wrapping it
         # twice; 0 runs such a policy without its shield.
@@ -149,7 +155,8 @@ def _run(args: argparse.Namespace, log: Callable[[str], None]) -> int:
         env = make_env(env_cfg)
     margin = env_cfg.shield_margin
     if margin > 0:
-        log(f"behind the safety shield, keeping {margin:g} m of clearance")
+        log(f"behind the safety shield, keeping {margin:g} m of clearance"
+            + (", sliding" if env_cfg.shield_slide else ""))
     act, params = checkpoint_actor(policy)
     evaluation = evaluate(env, act, params, args.seed, args.num_targets, log=log)
     report = build_report(
@@ -158,6 +165,7 @@ def _run(args: argparse.Namespace, log: Callable[[str], None]) -> int:
                 "step": policy.step},
         config=policy.config.to_json(), backend=jax.default_backend())
     report["shield_margin"] = margin or None
+    report["shield_slide"] = bool(margin and env_cfg.shield_slide)
     report["physics"] = env_cfg.physics
     if args.json is not None:
         args.json.write_text(dumps_report(report))
