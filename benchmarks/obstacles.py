@@ -233,8 +233,7 @@ def direct_row(scene: str, seed: int, num_targets: int,
                shield_margin: float = 0.0, detoured: np.ndarray | None = None,
                slide: bool = False) -> dict[str, Any]:
     """The no-planning baseline (``baselines.direct``) on the scene's default env."""
-    env = make_env(scene=scene, shield_margin=shield_margin,
-                   shield_slide=slide and shield_margin > 0)
+    env = make_env(scene=scene, shield_margin=shield_margin, shield_slide=slide)
     act, params = direct_actor(env)
     method = DIRECT + shield_label(env)
     return {"method": method, **actor_row(env, act, params, seed, num_targets, detoured),

@@ -68,13 +68,19 @@ def _states_and_actions(env, count=32, seed=5):
 def _segment_clearance(env, state, target, samples, overshoot):
     """Least clearance, by the env's own capsule distances, over ``samples`` poses from the
     present angles q to ``target`` and one ``overshoot`` rad past it (largest joint)."""
-    q = np.asarray(env.joint_angles(state.pipeline_state))
+    return _pose_segment_clearance(env, np.asarray(env.joint_angles(state.pipeline_state)),
+                                   state.pipeline_state.qpos, state.info["obstacles"], target,
+                                   samples, overshoot)
+
+
+def _pose_segment_clearance(env, q, qpos, boxes, target, samples, overshoot):
+    """``_segment_clearance`` from angles ``q``, the other joints as in ``qpos``."""
     ahead = target - q
     past = target + overshoot * ahead / max(np.abs(ahead).max(), overshoot)
     poses = np.stack([q + f * ahead for f in np.linspace(0.0, 1.0, samples)] + [past])
-    qpos = np.repeat(np.asarray(state.pipeline_state.qpos)[None], len(poses), axis=0)
-    qpos[:, np.asarray(env.actuated_qpos_index)] = poses
-    return float(np.min(_clearances(env)(qpos, state.info["obstacles"])))
+    full = np.repeat(np.asarray(qpos)[None], len(poses), axis=0)
+    full[:, np.asarray(env.actuated_qpos_index)] = poses
+    return float(np.min(_clearances(env)(full, boxes)))
 
 
 _CLEARANCES = {}
@@ -230,10 +236,8 @@ def test_slides_keep_the_margin_and_the_rate_limit(pillar):
         assert (got[i] - last[i]) @ ahead >= (got_plain[i] - last[i]) @ ahead - 1e-6
         if np.array_equal(got[i], last[i]):
             continue
-        ahead_got = got[i] - q[i]
-        past = got[i] + overshoot * ahead_got / max(np.abs(ahead_got).max(), overshoot)
-        path = np.stack([q[i] + f * ahead_got for f in np.linspace(0.0, 1.0, 8)] + [past])
-        assert float(pillar.path_clearance(qpos, path, boxes)) >= margin - 1e-5
+        assert _pose_segment_clearance(pillar, q[i], qpos, boxes, got[i], 8,
+                                       overshoot) >= margin - 1e-5
         slid += not np.all((got[i] == wanted[i]) | (got[i] == last[i]))
     assert slid >= 2, slid
 
