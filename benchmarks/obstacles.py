@@ -330,6 +330,10 @@ def main(argv: list[str] | None = None) -> int:
         if not make_env(scene=scene).has_obstacles:
             p.error(f"--scene {item}: {scene} has no obstacles (geoms named obstacle*)")
         pairs.append((scene, Path(run_dir) if run_dir else None))
+    if args.shield_slide and not any(m > 0 for m in margins) and not any(
+            run_dir is not None and _trained_shield(run_dir) for _, run_dir in pairs):
+        p.error("--shield-slide changes how the safety shield steps, and no row has one: "
+                "add --shield MARGIN (m of clearance, > 0)")
     args.json.parent.mkdir(parents=True, exist_ok=True)
     rates = env_rates(["reach.xml"] + [scene for scene, _ in pairs],
                       args.sps_envs, physics=args.sps_physics) if args.sps_envs else {}

@@ -45,7 +45,7 @@ def test_direct_move_needs_the_absolute_action_mode():
         direct_actor(make_env(action_mode="delta"))
 
 
-def test_obstacles_benchmark_reports_the_direct_move(tmp_path):
+def test_obstacles_benchmark_reports_the_direct_move(tmp_path, capsys):
     """The benchmark without a run or OMPL: a direct-move row per scene, its rates
     consistent (pose success within arrival, collisions and successes apart), and with
     ``--shield`` the same move behind the safety shield, which never collides."""
@@ -86,9 +86,12 @@ def test_obstacles_benchmark_reports_the_direct_move(tmp_path):
     assert slid["method"] == NAME + " + sliding shield" and slid["shield_slide"] is True
     assert slid["collision_rate"] == 0.0 and slid["recheck_contact_rate"] == 0.0
     assert shielded["shield_slide"] is False and row["shield_slide"] is None
-    for bad in (["--shield", "-1"], ["--via-margin", "0"]):
-        with pytest.raises(SystemExit):
+    for bad, match in ((["--shield", "-1"], "--shield"), (["--via-margin", "0"], "--via-margin"),
+                       (["--shield", "0", "--shield-slide"], "add --shield MARGIN")):
+        with pytest.raises(SystemExit) as exit_info:
             obstacles_benchmark.main(["--json", str(out), "--scene", "pillar.xml", *bad])
+        err = capsys.readouterr().err
+        assert exit_info.value.code == 2 and match in err and "Traceback" not in err, err
 
 
 def test_residual_mode_offsets_the_ik_pose():

@@ -154,6 +154,9 @@ def _run(args: argparse.Namespace, log: Callable[[str], None]) -> int:
     else:
         env = make_env(env_cfg)
     margin = env_cfg.shield_margin
+    if args.shield_slide and not margin > 0:
+        raise ReportError("--shield-slide changes how the safety shield steps, and this run has "
+                          "none: add --shield MARGIN (m of clearance, > 0)")
     if margin > 0:
         log(f"behind the safety shield, keeping {margin:g} m of clearance"
             + (", sliding" if env_cfg.shield_slide else ""))
