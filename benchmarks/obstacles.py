@@ -191,9 +191,10 @@ def shield_margins(parser: argparse.ArgumentParser, margins: list[float]) -> lis
 
 def policy_row(run_dir: Path, scene: str, seed: int, num_targets: int,
                shield_margin: float = 0.0, detoured: np.ndarray | None = None,
-               slide: bool = False) -> dict[str, Any]:
+               slide: bool | None = None) -> dict[str, Any]:
     """The run's policy on the held-out set, behind the shield of ``shield_margin`` (0: its
-    own env's setting), sliding with ``slide``; ``detoured`` as for ``actor_row``."""
+    own env's setting), sliding with ``slide`` (None: as its env config says); ``detoured``
+    as for ``actor_row``."""
     policy = load_policy(run_dir)
     if Path(policy.config.env.scene).name != Path(scene).name:
         raise SystemExit(f"error: {run_dir} was trained on {policy.config.env.scene!r}, "
@@ -201,7 +202,7 @@ def policy_row(run_dir: Path, scene: str, seed: int, num_targets: int,
     cfg = policy.config.env
     # A run trained behind the shield is judged behind its own margin.
     env = make_env(cfg.replace(shield_margin=shield_margin or cfg.shield_margin,
-                               shield_slide=slide or cfg.shield_slide))
+                               shield_slide=cfg.shield_slide if slide is None else slide))
     act, params = checkpoint_actor(policy)
     summary_path = run_dir / "summary.json"
     summary = json.loads(summary_path.read_text()) if summary_path.is_file() else {}
@@ -231,9 +232,11 @@ def shield_label(env) -> str:
 
 def direct_row(scene: str, seed: int, num_targets: int,
                shield_margin: float = 0.0, detoured: np.ndarray | None = None,
-               slide: bool = False) -> dict[str, Any]:
-    """The no-planning baseline (``baselines.direct``) on the scene's default env."""
-    env = make_env(scene=scene, shield_margin=shield_margin, shield_slide=slide)
+               slide: bool | None = None) -> dict[str, Any]:
+    """The no-planning baseline (``baselines.direct``) on the scene's default env, its
+    shield sliding as ``slide`` says (None: the default)."""
+    env = make_env(scene=scene, shield_margin=shield_margin,
+                   **({} if slide is None else {"shield_slide": slide}))
     act, params = direct_actor(env)
     method = DIRECT + shield_label(env)
     return {"method": method, **actor_row(env, act, params, seed, num_targets, detoured),
@@ -311,9 +314,10 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--shield", type=float, nargs="+", default=[0.0], metavar="MARGIN",
                    help="judge the policy and the direct move behind the safety shield "
                         "keeping each MARGIN m of clearance (0: without the shield)")
-    p.add_argument("--shield-slide", action="store_true",
-                   help="the shield also offers a blocked step's slide along the obstacle "
-                        "(EnvConfig.shield_slide)")
+    p.add_argument("--shield-slide", action=argparse.BooleanOptionalAction, default=None,
+                   help="whether the shield also offers a blocked step's slide along the "
+                        "obstacle (EnvConfig.shield_slide; default: the run's env config, "
+                        "and for the direct move EnvConfig's default)")
     args = p.parse_args(argv)
     margins = shield_margins(p, args.shield)
     if args.rates_only and not args.sps_envs:

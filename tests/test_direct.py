@@ -72,20 +72,22 @@ def test_obstacles_benchmark_reports_the_direct_move(tmp_path, capsys):
         assert r["seconds_per_query"] > 0
     assert row["detoured_episodes"] == shielded["detoured_episodes"]
     assert "detoured_episodes" not in via
-    assert shielded["method"] == NAME + " + shield" and shielded["shield_margin"] == 0.01
+    # The shield slides by default.
+    assert shielded["method"] == NAME + " + sliding shield" and shielded["shield_margin"] == 0.01
     assert shielded["collision_rate"] == 0.0 and shielded["recheck_contact_rate"] == 0.0
     # The via-pose planner's row: its plan's time is part of each query's.
     assert via["method"] == VIA and via["shield_margin"] is None and via["via_margin"] == 0.03
     assert via["seconds_per_query"] > via["seconds_per_plan"] > 0
     assert 0.0 <= via["pose_success_rate"] <= via["success_rate"] <= 1.0
-    # --shield-slide: the shielded rows slide, and say so.
+    # --no-shield-slide: the shielded rows hold instead, and say so.
     assert obstacles_benchmark.main(["--json", str(out), "--scene", "pillar.xml",
                                      "--num-targets", "8", "--sps-envs", "0", "--planners",
-                                     "--shield", "0.01", "--shield-slide", "--no-via-planner"]) == 0
-    (slid,) = json.loads(out.read_text())["scenes"][0]["rows"]
-    assert slid["method"] == NAME + " + sliding shield" and slid["shield_slide"] is True
-    assert slid["collision_rate"] == 0.0 and slid["recheck_contact_rate"] == 0.0
-    assert shielded["shield_slide"] is False and row["shield_slide"] is None
+                                     "--shield", "0.01", "--no-shield-slide",
+                                     "--no-via-planner"]) == 0
+    (held,) = json.loads(out.read_text())["scenes"][0]["rows"]
+    assert held["method"] == NAME + " + shield" and held["shield_slide"] is False
+    assert held["collision_rate"] == 0.0 and held["recheck_contact_rate"] == 0.0
+    assert shielded["shield_slide"] is True and row["shield_slide"] is None
     for bad, match in ((["--shield", "-1"], "--shield"), (["--via-margin", "0"], "--via-margin"),
                        (["--shield", "0", "--shield-slide"], "add --shield MARGIN")):
         with pytest.raises(SystemExit) as exit_info:

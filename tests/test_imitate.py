@@ -252,9 +252,9 @@ def test_train_py_teacher_run_writes_a_checkpoint_eval_reads(tmp_path, capsys):
     assert eval_main(["--checkpoint", str(run_dir), "--num-targets", "4",
                       "--json", str(report)]) == 0
     assert json.loads(report.read_text())["num_targets"] == 4
-    # Behind the sliding shield: the report says so.
+    # Behind the shield, which slides by default: the report says so.
     assert eval_main(["--checkpoint", str(run_dir), "--num-targets", "4", "--shield", "0.01",
-                      "--shield-slide", "--json", str(report)]) == 0
+                      "--json", str(report)]) == 0
     shielded = json.loads(report.read_text())
     assert shielded["shield_margin"] == 0.01 and shielded["shield_slide"] is True
     captured = capsys.readouterr()

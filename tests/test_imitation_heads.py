@@ -92,7 +92,7 @@ def test_benchmark_writes_a_row_per_head(tmp_path):
         assert r["seconds_per_query"] > 0 and r["train_seconds"] > 0
     assert 0 < rows[0]["env_steps"] <= 4 * 30
     for row, shielded in (rows[:2], rows[2:]):
-        # The shield's exact holds keep the pillar's episodes clear; its choice costs time.
+        # The shield keeps the pillar's episodes clear; its choice costs time.
         assert shielded["collision_rate"] == 0.0 and shielded["recheck_contact_rate"] == 0.0
         assert shielded["seconds_per_action"] > row["seconds_per_action"]
     for bad in (["--scene", "reach.xml"], ["--shield", "-0.01"],   # one line, exit 2

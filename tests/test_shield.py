@@ -111,7 +111,7 @@ def test_clear_steps_pass_and_blocked_steps_are_cut(mode, pillar, vstep):
     goal included."""
     margin, overshoot = 0.03, 0.02
     env = _mode_env(pillar, mode)
-    shield = Shield(env, margin=margin, overshoot=overshoot, samples=8)
+    shield = Shield(env, margin=margin, overshoot=overshoot, samples=8, slide=False)
     states, actions = _states_and_actions(env)
     wanted = np.asarray(jax.vmap(env.servo_target)(states, actions))
     got = np.asarray(jax.jit(jax.vmap(shield.target))(states, actions))
@@ -220,8 +220,8 @@ def test_slides_keep_the_margin_and_the_rate_limit(pillar):
     slides only add candidates; and some picks are slides, moving joints the plain shield
     can only move whole or not at all."""
     margin, overshoot = 0.03, 0.02
-    plain = Shield(pillar, margin=margin, overshoot=overshoot)
-    sliding = Shield(pillar, margin=margin, overshoot=overshoot, slide=True)
+    plain = Shield(pillar, margin=margin, overshoot=overshoot, slide=False)
+    sliding = Shield(pillar, margin=margin, overshoot=overshoot)  # slides by default
     q, qpos, wanted, boxes = _pushes_into_the_pillar(pillar, margin)
     last = q
     pick = {s: np.asarray(jax.jit(jax.vmap(s._choose, in_axes=(0, None, 0, 0, None)))(
@@ -292,8 +292,8 @@ def test_shield_needs_obstacles_and_the_env_itself(pillar):
 def test_env_config_puts_the_shield_in_front(pillar):
     """``shield_margin`` > 0 makes ``make_env`` (and so training and evaluation) shielded."""
     env = make_env(scene="pillar.xml", shield_margin=0.02)
-    assert isinstance(env, Shield) and env.margin == 0.02 and not env.slide
-    assert make_env(scene="pillar.xml", shield_margin=0.02, shield_slide=True).slide
+    assert isinstance(env, Shield) and env.margin == 0.02 and env.slide  # slides by default
+    assert not make_env(scene="pillar.xml", shield_margin=0.02, shield_slide=False).slide
     assert not isinstance(env.env, Shield)  # eval.py --shield replaces the margin, one layer
     assert env.observation_size == pillar.observation_size and env.has_obstacles
     assert not isinstance(make_env(scene="pillar.xml"), Shield)

@@ -130,10 +130,11 @@ class EnvConfig:
     """Put the safety shield (``env/shield.py``) between the actions and the servos, in
     training and evaluation alike: a servo step goes through only if its motion keeps this
     clearance, m (0: no shield). Any action mode."""
-    shield_slide: bool = False
+    shield_slide: bool = True
     """With the shield: where a step is blocked, also offer it the step with the part that
     lowers the clearance taken out (``Shield``'s ``slide``), so that a policy pushing into
-    an obstacle moves along it instead of stalling."""
+    an obstacle moves along it instead of stalling (False: the shield only cuts the step to
+    fewer joints or holds)."""
     obstacle_radius: tuple[float, float] = (0.3, 0.65)
     """Randomised scenes: range of a box's horizontal distance from the base axis."""
     obstacle_half_width: tuple[float, float] = (0.03, 0.08)

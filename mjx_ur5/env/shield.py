@@ -13,13 +13,13 @@ last targets) and takes the clear subset that keeps most of the step; if none is
 holds the last targets, which the previous step checked.
 
 A policy that keeps pushing into an obstacle gets held again and again: it stalls. With
-``slide`` the shield also offers the step with the part that lowers the clearance taken out
-(the clearance's gradient in joint space, at the step's end, from the env's own capsule
-distances), and that step moved away from the obstacle by the first-order move back to twice
-the margin, each in full and halved: a step along the obstacle instead of into it. These
-candidates are checked like the others, and the pick is still the clear candidate whose step
-keeps most of the wanted one (its projection on it), so a slide is taken only where it keeps
-more than every clear step on fewer joints.
+``slide`` (the default) the shield also offers the step with the part that lowers the
+clearance taken out (the clearance's gradient in joint space, at the step's end, from the
+env's own capsule distances), and that step moved away from the obstacle by the first-order
+move back to twice the margin, each in full and halved: a step along the obstacle instead of
+into it. These candidates are checked like the others, and the pick is still the clear
+candidate whose step keeps most of the wanted one (its projection on it), so a slide is taken
+only where it keeps more than every clear step on fewer joints.
 
 The shield chooses servo targets, not actions, and the env steps towards the chosen ones
 (``UR5Reach.step_to``). So it works in every action mode (the env maps each joint's action to
@@ -61,7 +61,7 @@ class Shield(Wrapper):
     clear."""
 
     def __init__(self, env: Env, margin: float = MARGIN, overshoot: float = OVERSHOOT,
-                 samples: int = SAMPLES, chunk: int | None = None, slide: bool = False):
+                 samples: int = SAMPLES, chunk: int | None = None, slide: bool = True):
         super().__init__(env)
         if not getattr(env, "has_obstacles", False):
             raise ValueError("the shield checks obstacles: the env's scene has none "
