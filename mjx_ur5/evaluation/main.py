@@ -141,6 +141,10 @@ def _run(args: argparse.Namespace, log: Callable[[str], None]) -> int:
     if args.render is not None:
         rendering.check_gl()  # fail before the rollout, not after it
 
+    if args.shield_slide and not (env_cfg.shield_margin if args.shield is None
+                                  else args.shield) > 0:
+        raise ReportError("--shield-slide changes how the safety shield steps, and this run has "
+                          "none: add --shield MARGIN (m of clearance, > 0)")
     if args.shield_slide is not None:
         env_cfg = env_cfg.replace(shield_slide=args.shield_slide)
     if args.shield is not None:
@@ -154,9 +158,6 @@ def _run(args: argparse.Namespace, log: Callable[[str], None]) -> int:
     else:
         env = make_env(env_cfg)
     margin = env_cfg.shield_margin
-    if args.shield_slide and not margin > 0:
-        raise ReportError("--shield-slide changes how the safety shield steps, and this run has "
-                          "none: add --shield MARGIN (m of clearance, > 0)")
     if margin > 0:
         log(f"behind the safety shield, keeping {margin:g} m of clearance"
             + (", sliding" if env_cfg.shield_slide else ""))
