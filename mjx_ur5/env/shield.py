@@ -49,6 +49,7 @@ import numpy as np
 from brax.envs.base import Env, State, Wrapper
 
 from mjx_ur5.env.batching import broadcast_args, default_chunk, masked_rows
+from mjx_ur5.env.config import EnvConfig
 
 MARGIN = 0.01  # m: clearance the shield keeps along each step's segment
 OVERSHOOT = 0.02  # rad: how far past the target the segment runs (largest joint)
@@ -61,7 +62,8 @@ class Shield(Wrapper):
     clear."""
 
     def __init__(self, env: Env, margin: float = MARGIN, overshoot: float = OVERSHOOT,
-                 samples: int = SAMPLES, chunk: int | None = None, slide: bool = True):
+                 samples: int = SAMPLES, chunk: int | None = None,
+                 slide: bool = EnvConfig.shield_slide):  # one default, the config's
         super().__init__(env)
         if not getattr(env, "has_obstacles", False):
             raise ValueError("the shield checks obstacles: the env's scene has none "
