@@ -260,8 +260,10 @@ def _build(cls, values: dict[str, Any]):
 # GPU preset fills a GPU with 4,096 envs and batch 4,096 at 4 updates per batched env step,
 # spreads the exploration noise over the envs (0.02 on env 0 to 0.4 on the last), saves an
 # average of the actor over about 1.3M env steps (0.05 per 65k-step iteration), learns with
-# TD3, which reached 99% pose success in both cold GPU races where DDPG peaked below it, and
-# steps the physics with the serial-chain step, which compiles in half the time of mjx.step
+# TD3, which reached 99% pose success in both cold GPU races where DDPG peaked below it, with
+# 5-step returns, which reached 99% sooner than 3-step ones in a seven-seed race and shortened
+# the slowest runs' plateaus below 99% (docs/results.md, "5-step returns"), and steps the
+# physics with the serial-chain step, which compiles in half the time of mjx.step
 # (docs/results.md, "Time to success on one GPU"). Both observe the servos (EnvConfig's
 # observe_servo: 25 values, the paper's 17 first), which takes the last points of success
 # that the arm's lag behind its rate-limited targets otherwise costs (docs/results.md,
@@ -281,7 +283,7 @@ GPU_DEFAULTS: dict[str, dict[str, Any]] = {
               "eval_every": 2_000_000, "checkpoint_every": 20_000_000,
               "exploration_noise": 0.02, "exploration_noise_max": 0.4, "policy_average": 0.05,
               "devices": 0},
-    "learner": {"algo": "td3"},
+    "learner": {"algo": "td3", "n_step": 5},
     "env": {"physics": "chain", "observe_servo": True},
 }
 # Algorithm 1 as the paper states it: one env, one update of batch 512 after every env step,

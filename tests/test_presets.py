@@ -60,6 +60,12 @@ def test_gpu_preset_learns_with_td3_and_cpu_with_ddpg():
     assert _config("gpu", ["--algo", "ddpg"]).learner.algo == "ddpg"
 
 
+def test_gpu_preset_learns_from_5_step_returns_and_cpu_from_3_step():
+    assert _config("gpu").learner.n_step == 5
+    assert _config("cpu").learner.n_step == 3
+    assert _config("gpu", ["--n-step", "3"]).learner.n_step == 3
+
+
 def test_gpu_preset_steps_the_chain_physics_and_cpu_mjx():
     assert _config("gpu").env.physics == "chain"
     assert _config("cpu").env.physics == "mjx" and _config("paper").env.physics == "mjx"
