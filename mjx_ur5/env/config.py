@@ -104,7 +104,7 @@ class EnvConfig:
     """A pose collides when any arm capsule comes closer than this to an obstacle or the
     table; it covers the arm's travel between two substep checks (at most ~5 mm at the
     servos' top speed). A collision ends the episode as a failure."""
-    collision_penalty: float = 0.1
+    collision_penalty: float = 0.3
     """r_c: penalty on the step that collides (the obstacle scenes' fifth reward term)."""
     clearance_penalty: float = 0.0
     """k_c: a dense term -k_c (1 - c / c_d) on every step whose clearance c is below
