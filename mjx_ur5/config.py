@@ -261,10 +261,10 @@ def _build(cls, values: dict[str, Any]):
 # spreads the exploration noise over the envs (0.02 on env 0 to 0.4 on the last), saves an
 # average of the actor over about 1.3M env steps (0.05 per 65k-step iteration), learns with
 # TD3, which reached 99% pose success in both cold GPU races where DDPG peaked below it, with
-# 5-step returns, which reached 99% sooner than 3-step ones in a seven-seed race and shortened
-# the slowest runs' plateaus below 99% (docs/results.md, "5-step returns"), and steps the
-# physics with the serial-chain step, which compiles in half the time of mjx.step
-# (docs/results.md, "Time to success on one GPU"). Both observe the servos (EnvConfig's
+# 5-step returns, which reached 99% sooner than 3-step ones by the median of a seven-seed race
+# and took the slowest seed from 58 s to 36 s, and steps the physics with the serial-chain
+# step, which compiles in half the time of mjx.step (both: docs/results.md, "Time to success
+# on one GPU"). Both observe the servos (EnvConfig's
 # observe_servo: 25 values, the paper's 17 first), which takes the last points of success
 # that the arm's lag behind its rate-limited targets otherwise costs (docs/results.md,
 # "Observing the servos"); the paper preset keeps the paper's 17.
