@@ -63,7 +63,7 @@ from mjx_ur5.baselines.via import MARGIN as VIA_MARGIN  # noqa: E402
 from mjx_ur5.baselines.via import NAME as VIA  # noqa: E402
 from mjx_ur5.baselines.via import ViaPlanner, via_actor  # noqa: E402
 from mjx_ur5.env import AutoResetVmap, default_reset_slots, make_env  # noqa: E402
-from mjx_ur5.env.config import PHYSICS  # noqa: E402
+from mjx_ur5.env.config import PHYSICS, EnvConfig  # noqa: E402
 from mjx_ur5.env.shield import Shield  # noqa: E402
 from mjx_ur5.env.targets import valid_target_set_keys  # noqa: E402
 from mjx_ur5.evaluation.evaluate import checkpoint_actor, evaluate  # noqa: E402
@@ -200,9 +200,12 @@ def policy_row(run_dir: Path, scene: str, seed: int, num_targets: int,
         raise SystemExit(f"error: {run_dir} was trained on {policy.config.env.scene!r}, "
                          f"not {scene!r}")
     cfg = policy.config.env
-    # A run trained behind the shield is judged behind its own margin.
+    # A run trained behind the shield is judged behind its own margin. Every row is judged
+    # at the standard collision margin (EnvConfig's, as the direct move and OMPL are),
+    # whatever margin the run trained with, so that all rows face the same check.
     env = make_env(cfg.replace(shield_margin=shield_margin or cfg.shield_margin,
-                               shield_slide=cfg.shield_slide if slide is None else slide))
+                               shield_slide=cfg.shield_slide if slide is None else slide,
+                               collision_margin=EnvConfig.collision_margin))
     act, params = checkpoint_actor(policy)
     summary_path = run_dir / "summary.json"
     summary = json.loads(summary_path.read_text()) if summary_path.is_file() else {}
@@ -210,6 +213,7 @@ def policy_row(run_dir: Path, scene: str, seed: int, num_targets: int,
         if policy.config.train.teacher else policy.algo
     method = learned + shield_label(env)
     row = {"method": method, "checkpoint": str(policy.path), "env_steps": policy.step,
+           "train_collision_margin": cfg.collision_margin,
            **actor_row(env, act, params, seed, num_targets, detoured),
            "train_seconds": summary.get("wall_seconds")}
     return row

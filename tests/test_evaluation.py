@@ -347,6 +347,8 @@ def test_bad_flags_and_comparison_files_are_refused(trained_run, episodes, tmp_p
     _fails(capsys, [*run, *n, "--compare", tmp_path / "absent.json"], "cannot read --compare")
     _fails(capsys, [*run, *n, "--shield", 0.01], "the shield checks obstacles")
     _fails(capsys, [*run, *n, "--shield-slide"], "add --shield MARGIN")
+    _fails(capsys, [*run, *n, "--collision-margin", -0.01], "--collision-margin must be >= 0")
+    _fails(capsys, [*run, *n, "--collision-margin", 0.01], "reach.xml has none")
 
 
 def test_render_without_opengl_fails_before_the_rollout(trained_run, tmp_path, capsys,

@@ -14,10 +14,12 @@ import numpy as np
 import optax
 import pytest
 
+from benchmarks import obstacles as obstacles_benchmark
 from mjx_ur5.baselines.via import NUM_VIA, ViaPlanner
 from mjx_ur5.cli import build_parser, config_from_args
 from mjx_ur5.config import RunConfig, TrainConfig
 from mjx_ur5.env import make_env
+from mjx_ur5.env.config import EnvConfig
 from mjx_ur5.env.targets import valid_target_set_keys
 from mjx_ur5.evaluation.main import main as eval_main
 from mjx_ur5.evaluation.policy import load_policy
@@ -232,7 +234,9 @@ def test_each_rounds_evaluation_runs_the_heads_own_policy(tmp_path):
 
 def test_train_py_teacher_run_writes_a_checkpoint_eval_reads(tmp_path, capsys):
     run_dir = tmp_path / "run"
-    assert train_main(TINY + ["--imitation-replans", "2", "--run-dir", str(run_dir)]) == 0
+    # A collision margin wider than the standard one, which the judges can set back.
+    assert train_main(TINY + ["--imitation-replans", "2", "--collision-margin", "0.008",
+                              "--run-dir", str(run_dir)]) == 0
     out = capsys.readouterr().out
     assert "round 1:" in out and "done:" in out
     with (run_dir / "metrics.csv").open() as f:
@@ -251,7 +255,21 @@ def test_train_py_teacher_run_writes_a_checkpoint_eval_reads(tmp_path, capsys):
     report = tmp_path / "eval.json"
     assert eval_main(["--checkpoint", str(run_dir), "--num-targets", "4",
                       "--json", str(report)]) == 0
-    assert json.loads(report.read_text())["num_targets"] == 4
+    own = json.loads(report.read_text())
+    assert own["num_targets"] == 4 and own["collision_margin"] == 0.008
+    # Judged at the standard margin: eval.py's flag and the obstacles benchmark, which
+    # judges every row so, give the same episodes the same outcomes.
+    standard = EnvConfig.collision_margin
+    assert eval_main(["--checkpoint", str(run_dir), "--num-targets", "4",
+                      "--collision-margin", str(standard), "--json", str(report)]) == 0
+    judged = json.loads(report.read_text())
+    assert judged["collision_margin"] == standard
+    assert "judging collisions at 0.005 m of clearance (trained at 0.008 m)" in \
+        capsys.readouterr().out
+    row = obstacles_benchmark.policy_row(run_dir, "pillar.xml", 0, 4)
+    assert row["train_collision_margin"] == 0.008
+    for key in ("success_rate", "pose_success_rate", "collision_rate"):
+        assert row[key] == pytest.approx(judged[key]), key
     # Behind the shield, which slides by default: the report says so.
     assert eval_main(["--checkpoint", str(run_dir), "--num-targets", "4", "--shield", "0.01",
                       "--json", str(report)]) == 0

@@ -86,6 +86,11 @@ def build_parser() -> argparse.ArgumentParser:
                    help="with the shield: offer a blocked step's slide along the obstacle "
                         "besides its steps on fewer joints (EnvConfig.shield_slide; default: "
                         "the checkpoint's own setting)")
+    p.add_argument("--collision-margin", type=float, default=None, metavar="M",
+                   help="obstacle scenes: end an episode as a collision when an arm capsule "
+                        "comes closer than M m to an obstacle or the table (EnvConfig."
+                        "collision_margin; default: the checkpoint's own), e.g. to judge a "
+                        "policy trained with a wider margin at the standard one")
     p.add_argument("--physics", choices=PHYSICS, default=None,
                    help="step the checkpoint's env with this physics code instead of its own "
                         "(EnvConfig.physics: the same model through mjx.step or the "
@@ -130,6 +135,13 @@ def _run(args: argparse.Namespace, log: Callable[[str], None]) -> int:
     if args.physics is not None and args.physics != env_cfg.physics:
         log(f"stepping the {env_cfg.physics} physics' checkpoint on the {args.physics} physics")
         env_cfg = env_cfg.replace(physics=args.physics)
+    if args.collision_margin is not None and args.collision_margin != env_cfg.collision_margin:
+        if not args.collision_margin >= 0:
+            raise ReportError(f"--collision-margin must be >= 0 (a clearance in m), "
+                              f"got {args.collision_margin:g}")
+        log(f"judging collisions at {args.collision_margin:g} m of clearance "
+            f"(trained at {env_cfg.collision_margin:g} m)")
+        env_cfg = env_cfg.replace(collision_margin=args.collision_margin)
     log(f"restored the {policy.algo.upper()} policy of {policy.path}")
     others = []
     for kind, flag, paths in ((OMPL_KIND, "--compare", args.compare),
@@ -157,6 +169,9 @@ def _run(args: argparse.Namespace, log: Callable[[str], None]) -> int:
             raise ReportError(f"--shield {args.shield:g}: {err}") from None
     else:
         env = make_env(env_cfg)
+    if args.collision_margin is not None and not getattr(env, "has_obstacles", True):
+        raise ReportError(f"--collision-margin judges collisions with obstacles, and "
+                          f"{env_cfg.scene} has none: leave it out")
     margin = env_cfg.shield_margin
     if margin > 0:
         log(f"behind the safety shield, keeping {margin:g} m of clearance"
@@ -171,6 +186,8 @@ def _run(args: argparse.Namespace, log: Callable[[str], None]) -> int:
     report["shield_margin"] = margin or None
     report["shield_slide"] = bool(margin and env_cfg.shield_slide)
     report["physics"] = env_cfg.physics
+    report["collision_margin"] = env_cfg.collision_margin \
+        if getattr(env, "has_obstacles", True) else None
     if args.json is not None:
         args.json.write_text(dumps_report(report))
     log("")
