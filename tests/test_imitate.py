@@ -264,7 +264,7 @@ def test_train_py_teacher_run_writes_a_checkpoint_eval_reads(tmp_path, capsys):
                       "--collision-margin", str(standard), "--json", str(report)]) == 0
     judged = json.loads(report.read_text())
     assert judged["collision_margin"] == standard
-    assert "judging collisions at 0.005 m of clearance (trained at 0.008 m)" in \
+    assert f"judging collisions at {standard:g} m of clearance (trained at 0.008 m)" in \
         capsys.readouterr().out
     row = obstacles_benchmark.policy_row(run_dir, "pillar.xml", 0, 4)
     assert row["train_collision_margin"] == 0.008
