@@ -347,7 +347,7 @@ def test_bad_flags_and_comparison_files_are_refused(trained_run, episodes, tmp_p
     _fails(capsys, [*run, *n, "--compare", tmp_path / "absent.json"], "cannot read --compare")
     _fails(capsys, [*run, *n, "--shield", 0.01], "the shield checks obstacles")
     _fails(capsys, [*run, *n, "--shield-slide"], "add --shield MARGIN")
-    _fails(capsys, [*run, *n, "--collision-margin", -0.01], "--collision-margin must be >= 0")
+    _fails(capsys, [*run, *n, "--collision-margin", -0.01], "collision_margin must be >= 0")
     _fails(capsys, [*run, *n, "--collision-margin", 0.01], "reach.xml has none")
 
 

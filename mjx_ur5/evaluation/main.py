@@ -136,12 +136,13 @@ def _run(args: argparse.Namespace, log: Callable[[str], None]) -> int:
         log(f"stepping the {env_cfg.physics} physics' checkpoint on the {args.physics} physics")
         env_cfg = env_cfg.replace(physics=args.physics)
     if args.collision_margin is not None and args.collision_margin != env_cfg.collision_margin:
-        if not args.collision_margin >= 0:
-            raise ReportError(f"--collision-margin must be >= 0 (a clearance in m), "
-                              f"got {args.collision_margin:g}")
+        try:
+            judged = env_cfg.replace(collision_margin=args.collision_margin)
+        except ValueError as err:
+            raise ReportError(f"--collision-margin {args.collision_margin:g}: {err}") from None
         log(f"judging collisions at {args.collision_margin:g} m of clearance "
             f"(trained at {env_cfg.collision_margin:g} m)")
-        env_cfg = env_cfg.replace(collision_margin=args.collision_margin)
+        env_cfg = judged
     log(f"restored the {policy.algo.upper()} policy of {policy.path}")
     others = []
     for kind, flag, paths in ((OMPL_KIND, "--compare", args.compare),
@@ -169,7 +170,8 @@ def _run(args: argparse.Namespace, log: Callable[[str], None]) -> int:
             raise ReportError(f"--shield {args.shield:g}: {err}") from None
     else:
         env = make_env(env_cfg)
-    if args.collision_margin is not None and not getattr(env, "has_obstacles", True):
+    has_obstacles = bool(env.has_obstacles)
+    if args.collision_margin is not None and not has_obstacles:
         raise ReportError(f"--collision-margin judges collisions with obstacles, and "
                           f"{env_cfg.scene} has none: leave it out")
     margin = env_cfg.shield_margin
@@ -186,8 +188,7 @@ def _run(args: argparse.Namespace, log: Callable[[str], None]) -> int:
     report["shield_margin"] = margin or None
     report["shield_slide"] = bool(margin and env_cfg.shield_slide)
     report["physics"] = env_cfg.physics
-    report["collision_margin"] = env_cfg.collision_margin \
-        if getattr(env, "has_obstacles", True) else None
+    report["collision_margin"] = env_cfg.collision_margin if has_obstacles else None
     if args.json is not None:
         args.json.write_text(dumps_report(report))
     log("")
