@@ -8,7 +8,7 @@ For each ``--scene SCENE[=RUN_DIR]`` (RUN_DIR: a run trained on that scene; with
 scene gets OMPL rows only) on the held-out set ``valid_target_set_keys(env, --seed,
 --num-targets)``, the same episodes for both methods:
 
-- the policy (``eval.py``'s evaluation, at ``EnvConfig``'s collision margin whatever margin
+- the policy (``eval.py``'s evaluation, at ``EnvConfig``'s collision margin, whatever margin
   its run trained with): success, pose success, the env's collision rate, the
   dense C MuJoCo re-check of every executed path, and time per query = the jit'd batch-1
   latency of one action times the episode's mean steps (a policy answers a query one
