@@ -28,7 +28,7 @@ from mjx_ur5._xla import (
 )
 from mjx_ur5.checkpoints import CheckpointError
 from mjx_ur5.env.config import PHYSICS
-from mjx_ur5.env.reach import make_env
+from mjx_ur5.env.reach import make_env, scene_has_obstacles
 from mjx_ur5.evaluation import render as rendering
 from mjx_ur5.evaluation.evaluate import checkpoint_actor, evaluate
 from mjx_ur5.evaluation.policy import load_policy
@@ -143,6 +143,9 @@ def _run(args: argparse.Namespace, log: Callable[[str], None]) -> int:
         log(f"judging collisions at {args.collision_margin:g} m of clearance "
             f"(trained at {env_cfg.collision_margin:g} m)")
         env_cfg = judged
+    if args.collision_margin is not None and not scene_has_obstacles(env_cfg):
+        raise ReportError(f"--collision-margin judges collisions with obstacles, and "
+                          f"{env_cfg.scene} has none: leave it out")
     log(f"restored the {policy.algo.upper()} policy of {policy.path}")
     others = []
     for kind, flag, paths in ((OMPL_KIND, "--compare", args.compare),
@@ -170,10 +173,6 @@ def _run(args: argparse.Namespace, log: Callable[[str], None]) -> int:
             raise ReportError(f"--shield {args.shield:g}: {err}") from None
     else:
         env = make_env(env_cfg)
-    has_obstacles = bool(env.has_obstacles)
-    if args.collision_margin is not None and not has_obstacles:
-        raise ReportError(f"--collision-margin judges collisions with obstacles, and "
-                          f"{env_cfg.scene} has none: leave it out")
     margin = env_cfg.shield_margin
     if margin > 0:
         log(f"behind the safety shield, keeping {margin:g} m of clearance"
@@ -188,7 +187,7 @@ def _run(args: argparse.Namespace, log: Callable[[str], None]) -> int:
     report["shield_margin"] = margin or None
     report["shield_slide"] = bool(margin and env_cfg.shield_slide)
     report["physics"] = env_cfg.physics
-    report["collision_margin"] = env_cfg.collision_margin if has_obstacles else None
+    report["collision_margin"] = env_cfg.collision_margin if env.has_obstacles else None
     if args.json is not None:
         args.json.write_text(dumps_report(report))
     log("")
