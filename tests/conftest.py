@@ -39,6 +39,7 @@ if not USER_XLA_FLAGS:
 import jax  # noqa: E402
 import numpy as np  # noqa: E402
 import pytest  # noqa: E402
+from jax.experimental.compilation_cache import compilation_cache  # noqa: E402
 
 if os.environ.get("MJX_UR5_TEST_COMPILE_LOG"):   # opt-in: tests/compile_log.py says what
     import compile_log  # noqa: E402
@@ -56,6 +57,18 @@ from support import (  # noqa: E402
 )
 
 from mjx_ur5.env import make_env  # noqa: E402
+
+
+@pytest.fixture(scope="module")
+def xla_cache(tmp_path_factory):
+    """A persistent XLA cache for one module's tests and the processes they start (their
+    environments name it), shared between modules and switched back off after each."""
+    path = tmp_path_factory.getbasetemp() / "xla-cache"
+    previous = jax.config.jax_compilation_cache_dir
+    jax.config.update("jax_compilation_cache_dir", str(path))
+    yield path
+    jax.config.update("jax_compilation_cache_dir", previous)
+    compilation_cache.reset_cache()
 
 
 @pytest.fixture(scope="session")

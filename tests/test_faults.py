@@ -28,7 +28,6 @@ import jax
 import numpy as np
 import orbax.checkpoint as ocp
 import pytest
-from jax.experimental.compilation_cache import compilation_cache
 from test_training import FLAGS, PER_ITER
 
 from mjx_ur5.checkpoints import DIGESTS, UNUSABLE_DIRNAME, Checkpointer, read_config
@@ -125,18 +124,11 @@ def _interrupt(cache: Path, run_dir: Path, sig: int, seed: int, again: bool = Fa
                            run_dir=run_dir)
 
 
+# A persistent XLA cache (conftest's `xla_cache`), shared with test_training and subprocesses.
+pytestmark = pytest.mark.usefixtures("xla_cache")
+
+
 # --- fixtures ------------------------------------------------------------------------------
-@pytest.fixture(scope="module", autouse=True)
-def xla_cache(tmp_path_factory):
-    """test_training's persistent XLA cache path, for this module and its subprocesses."""
-    path = tmp_path_factory.getbasetemp() / "xla-cache"
-    previous = jax.config.jax_compilation_cache_dir
-    jax.config.update("jax_compilation_cache_dir", str(path))
-    yield path
-    jax.config.update("jax_compilation_cache_dir", previous)
-    compilation_cache.reset_cache()
-
-
 @pytest.fixture(scope="module")
 def base(tmp_path_factory, xla_cache):
     """An uninterrupted run of TOTAL env steps, checkpointed every 128."""

@@ -29,7 +29,6 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from jax.experimental.compilation_cache import compilation_cache
 
 from mjx_ur5.checkpoints import Checkpointer, abstract, read_config
 from mjx_ur5.cli import SECTIONS, build_parser, config_from_args, field_docs
@@ -81,18 +80,11 @@ def _subprocess_env(cache: Path) -> dict[str, str]:
     return dict(os.environ, JAX_PLATFORMS="cpu", JAX_COMPILATION_CACHE_DIR=str(cache))
 
 
+# A persistent XLA cache (conftest's `xla_cache`) for every test and subprocess here.
+pytestmark = pytest.mark.usefixtures("xla_cache")
+
+
 # --- shared fixtures -----------------------------------------------------------------------
-@pytest.fixture(scope="module", autouse=True)
-def xla_cache(tmp_path_factory):
-    """A persistent XLA cache for this module and its subprocesses, switched off after."""
-    path = tmp_path_factory.getbasetemp() / "xla-cache"
-    previous = jax.config.jax_compilation_cache_dir
-    jax.config.update("jax_compilation_cache_dir", str(path))
-    yield path
-    jax.config.update("jax_compilation_cache_dir", previous)
-    compilation_cache.reset_cache()
-
-
 @pytest.fixture(scope="module")
 def tiny_env():
     return make_env(CFG.env)
