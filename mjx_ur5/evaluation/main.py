@@ -135,17 +135,18 @@ def _run(args: argparse.Namespace, log: Callable[[str], None]) -> int:
     if args.physics is not None and args.physics != env_cfg.physics:
         log(f"stepping the {env_cfg.physics} physics' checkpoint on the {args.physics} physics")
         env_cfg = env_cfg.replace(physics=args.physics)
-    if args.collision_margin is not None and args.collision_margin != env_cfg.collision_margin:
+    if args.collision_margin is not None:   # the value first, then the scene, then the log
         try:
             judged = env_cfg.replace(collision_margin=args.collision_margin)
         except ValueError as err:
             raise ReportError(f"--collision-margin {args.collision_margin:g}: {err}") from None
-        log(f"judging collisions at {args.collision_margin:g} m of clearance "
-            f"(trained at {env_cfg.collision_margin:g} m)")
+        if not scene_has_obstacles(env_cfg):
+            raise ReportError(f"--collision-margin judges collisions with obstacles, and "
+                              f"{env_cfg.scene} has none: leave it out")
+        if judged.collision_margin != env_cfg.collision_margin:
+            log(f"judging collisions at {args.collision_margin:g} m of clearance "
+                f"(trained at {env_cfg.collision_margin:g} m)")
         env_cfg = judged
-    if args.collision_margin is not None and not scene_has_obstacles(env_cfg):
-        raise ReportError(f"--collision-margin judges collisions with obstacles, and "
-                          f"{env_cfg.scene} has none: leave it out")
     log(f"restored the {policy.algo.upper()} policy of {policy.path}")
     others = []
     for kind, flag, paths in ((OMPL_KIND, "--compare", args.compare),
