@@ -134,9 +134,14 @@ class CollisionChecker:
     def contact_ids(self, q: np.ndarray) -> list[tuple[int, int]]:
         """Geom id pairs colliding at joint angles ``q`` (6,) (closer than ``margin``)."""
         self._collide(q)
-        every = self.clearance_range == self.margin
-        return [(int(c.geom1), int(c.geom2)) for c in self.data.contact[: self.data.ncon]
-                if every or c.dist < self.margin]
+        ncon = self.data.ncon
+        if ncon == 0:
+            return []
+        # The contact arrays at once: a loop over MjContact structs costs ~100 us a contact.
+        geoms = self.data.contact.geom[:ncon]
+        if self.clearance_range != self.margin:
+            geoms = geoms[self.data.contact.dist[:ncon] < self.margin]
+        return [(a, b) for a, b in geoms.tolist()]
 
     def contacts(self, q: np.ndarray) -> list[tuple[str, str]]:
         """Names of the geom pairs in contact at joint angles ``q`` (6,)."""
