@@ -149,7 +149,9 @@ def actor_row(env, act, params, seed: int, num_targets: int,
     (``planner_detours`` of the same set), pose success apart on the episodes where the
     planner detours and where it moves directly."""
     shield = env if isinstance(env, Shield) else None
+    start = time.perf_counter()
     result = evaluate(env, act, params, seed, num_targets)
+    evaluate_seconds = time.perf_counter() - start
     m = result.per_episode
     touched = (m["recheck_obstacle_contacts"] > 0) | (m["recheck_self_contacts"] > 0)
     per_action = action_latency(act, params, env.observation_size)
@@ -169,7 +171,12 @@ def actor_row(env, act, params, seed: int, num_targets: int,
         "seconds_per_query": per_action * float(m["steps"].mean()),
         "ee_path_length_median": float(np.median(m["ee_path_length"])),
         "jerk_rms_median": float(np.nanmedian(m["jerk_rms"])),
+        # Where a row's time goes: the whole evaluation (the held-out set's draw, tracing,
+        # compiling, the rollout and the dense re-check) and three of its parts.
+        "eval_seconds": evaluate_seconds,
+        "eval_compile_seconds": result.compile_seconds,
         "eval_rollout_seconds": result.rollout_seconds,
+        "eval_recheck_seconds": result.recheck_seconds,
         "steps_mean": float(m["steps"].mean()),
         "timeout_rate": float(m["timed_out"].mean()),
         "stalled_rate": float(m["stalled"].mean()),

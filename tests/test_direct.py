@@ -70,6 +70,8 @@ def test_obstacles_benchmark_reports_the_direct_move(tmp_path, capsys):
         assert sum(n * rate for n, rate in parts if n) / 8 == \
             pytest.approx(r["pose_success_rate"], abs=1e-9)
         assert r["seconds_per_query"] > 0
+        phases = [r[f"eval_{phase}_seconds"] for phase in ("compile", "rollout", "recheck")]
+        assert min(phases) > 0 and sum(phases) < r["eval_seconds"]
     assert row["detoured_episodes"] == shielded["detoured_episodes"]
     assert "detoured_episodes" not in via
     # The shield slides by default.
