@@ -184,6 +184,29 @@ def test_boxes_are_placed_with_their_bounding_volumes():
         pillar.set_obstacles(pillar.obstacles.static + 0.1)
 
 
+@pytest.mark.parametrize("margin, clearance_range", [(0.0, 0.0), (0.005, 0.05)])
+def test_contact_ids_are_mujocos_contacts_closer_than_the_margin(margin, clearance_range):
+    """On random poses among random boxes, ``contact_ids`` lists exactly the pairs of C
+    MuJoCo's contact structs closer than the margin (all of them without a clearance range),
+    and is empty exactly when ``is_valid`` holds."""
+    cfg = EnvConfig(scene="clutter.xml")
+    checker = CollisionChecker(cfg, margin=margin, clearance_range=clearance_range)
+    rng = np.random.default_rng(3)
+    scene = checker.obstacles
+    drawn = obstacles.sample_boxes(jax.random.PRNGKey(3), cfg, len(scene.random_names))
+    checker.set_obstacles(np.concatenate([scene.static.reshape(-1, 7), np.asarray(drawn)]))
+    seen = 0
+    for q in rng.uniform(-2.5, 2.5, (200, 6)):
+        ids = checker.contact_ids(q)
+        con = checker.data.contact
+        expected = [(int(con.geom1[i]), int(con.geom2[i])) for i in range(checker.data.ncon)
+                    if clearance_range == margin or con.dist[i] < margin]
+        assert ids == expected
+        assert (not ids) == checker.is_valid(q)
+        seen += len(ids)
+    assert seen > 50   # the poses do touch things
+
+
 # --- failure causes ---------------------------------------------------------------------------
 def _baseline(scene_file: str) -> OmplBaseline:
     return OmplBaseline(BaselineConfig(env=EnvConfig(scene=scene_file)))

@@ -137,7 +137,8 @@ class CollisionChecker:
         ncon = self.data.ncon
         if ncon == 0:
             return []
-        # The contact arrays at once: a loop over MjContact structs costs ~100 us a contact.
+        # The contact arrays at once: a loop over the MjContact structs costs several times
+        # the collision pass itself.
         geoms = self.data.contact.geom[:ncon]
         if self.clearance_range != self.margin:
             geoms = geoms[self.data.contact.dist[:ncon] < self.margin]
