@@ -198,9 +198,9 @@ def test_contact_ids_are_mujocos_contacts_closer_than_the_margin(margin, clearan
     seen = 0
     for q in rng.uniform(-2.5, 2.5, (200, 6)):
         ids = checker.contact_ids(q)
-        con = checker.data.contact
-        expected = [(int(con.geom1[i]), int(con.geom2[i])) for i in range(checker.data.ncon)
-                    if clearance_range == margin or con.dist[i] < margin]
+        # The reference reads each MjContact struct on its own, not the arrays contact_ids reads.
+        expected = [(int(c.geom1), int(c.geom2)) for c in checker.data.contact[:checker.data.ncon]
+                    if clearance_range == margin or c.dist < margin]
         assert ids == expected
         assert (not ids) == checker.is_valid(q)
         seen += len(ids)
